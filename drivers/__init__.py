@@ -1,0 +1,1 @@
+"""Device drivers: codec + transport + lifecycle, one subpackage per device."""

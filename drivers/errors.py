@@ -1,0 +1,23 @@
+"""Typed exceptions of the drivers. One root, :class:`DriverError`."""
+
+from __future__ import annotations
+
+
+class DriverError(Exception):
+    """Root of every error raised by :mod:`drivers`."""
+
+
+class DecodeError(DriverError, ValueError):
+    """Bytes or a frame that a codec cannot decode. The only error a decoder raises."""
+
+
+class ConfigError(DriverError, ValueError):
+    """A driver or transport configuration is wrong (missing key, bad value, unknown interface)."""
+
+
+class TransportError(DriverError, OSError):
+    """A transport could not be opened, or failed while open."""
+
+
+class DeviceTimeoutError(DriverError, TimeoutError):
+    """A device did not answer in time."""

@@ -1,0 +1,1 @@
+"""Replay backends and device simulators, selected by strings; never imported by drivers."""

@@ -1,0 +1,1 @@
+"""MCAP logging for the whole stack: topics and schemas, recorder, reader, recovery."""

@@ -1,0 +1,1 @@
+"""Camera model and landmark extraction from frames."""
