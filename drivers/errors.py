@@ -21,3 +21,15 @@ class TransportError(DriverError, OSError):
 
 class DeviceTimeoutError(DriverError, TimeoutError):
     """A device did not answer in time."""
+
+
+class ChecksumError(DecodeError):
+    """A frame decoded structurally but its checksum does not match its payload."""
+
+
+class CanLogError(DecodeError):
+    """A line of a candump ``-L`` log cannot be parsed (the message names file and line)."""
+
+
+class LifecycleError(DriverError, RuntimeError):
+    """A driver method was called in a lifecycle state that does not allow it."""

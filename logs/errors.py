@@ -29,3 +29,23 @@ class SchemaError(LogError):
 
 class RecorderError(LogError):
     """The recorder was misused (closed, bad configuration) or could not write."""
+
+
+class EmptyLogError(NotMcapError):
+    """The file is empty (0 bytes)."""
+
+
+class NotAFileError(LogError, IsADirectoryError):
+    """The path names a directory (or another non-regular file), not a log file."""
+
+
+class RecordLengthError(CorruptLogError):
+    """A record declares a length larger than the whole file."""
+
+
+class MessageDecodeError(LogError):
+    """A message's bytes do not parse with its channel's schema."""
+
+
+class RecoveryError(LogError):
+    """``recover`` refused its arguments (output = input, output exists) or found nothing."""

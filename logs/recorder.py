@@ -1,0 +1,307 @@
+"""The MCAP recorder: thread-safe, zstd chunks, bounded crash loss, optional file splitting.
+
+Crash-loss bound: a background thread closes the open chunk, writes it and fsyncs the file at
+the latest ``flush_interval_s / 2`` after the oldest not-yet-synced write, also when no new
+writes come. The other half of the interval is the budget for compressing, writing and
+fsyncing. After a SIGKILL or power cut, every message written more than ``flush_interval_s``
+before it is on disk, in complete chunks that :func:`logs.recover.recover` turns into an
+indexed file. (``stats().max_sync_latency_s`` shows how much of the budget a flush took.)
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from google.protobuf.message import Message
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from logs.errors import RecorderError, SchemaError
+from logs.mcap_writer import McapFileWriter
+from logs.schemas import CODEC
+from logs.topics import MESSAGE_ENCODING, SCHEMA_ENCODING, TOPICS
+
+log = logging.getLogger(__name__)
+_MAX_U64 = 2**64 - 1
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderStats:
+    messages: int
+    files: int
+    chunks: int
+    syncs: int
+    max_sync_latency_s: float
+    """longest time from the oldest unsynced write to the end of its fsync"""
+
+
+@dataclass(slots=True)
+class _Encoded:
+    schema_name: str
+    schema_data: bytes
+
+
+class Recorder:
+    """Record messages to MCAP. A context manager; ``close()`` is idempotent.
+
+    ``path`` is the file, or with splitting the pattern: ``run.mcap`` gives ``run_0000.mcap``,
+    ``run_0001.mcap``, ... (``paths`` lists them). A file starts at ``split_bytes`` bytes or when
+    a message's log time is ``split_duration_s`` past the file's first message.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        flush_interval_s: float = 1.0,
+        chunk_size: int = 1 << 20,
+        compression: str = "zstd",
+        compression_level: int = 3,
+        split_bytes: int | None = None,
+        split_duration_s: float | None = None,
+        overwrite: bool = False,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        if not flush_interval_s > 0:
+            raise RecorderError(f"flush_interval_s must be > 0, got {flush_interval_s}")
+        if split_bytes is not None and split_bytes <= 0:
+            raise RecorderError(f"split_bytes must be > 0, got {split_bytes}")
+        if split_duration_s is not None and not split_duration_s > 0:
+            raise RecorderError(f"split_duration_s must be > 0, got {split_duration_s}")
+        self._base = Path(path)
+        self.flush_interval_s = float(flush_interval_s)
+        self._sync_after_s = self.flush_interval_s / 2
+        self._writer_kw: dict[str, Any] = dict(
+            chunk_size=chunk_size,
+            compression=compression,
+            compression_level=compression_level,
+            overwrite=overwrite,
+        )
+        self._split = split_bytes is not None or split_duration_s is not None
+        self._split_bytes = split_bytes
+        self._split_duration_ns = (
+            None if split_duration_s is None else int(split_duration_s * 1e9)
+        )
+        self._metadata = dict(metadata or {})
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._io_lock = threading.Lock()  # held while fsync runs or a file is closed
+        self._encodings: dict[type, _Encoded] = {}
+        self._topic_schema: dict[str, str] = {}
+        self._sequence: dict[str, int] = {}
+        self.paths: list[Path] = []
+        self._closed = False
+        self._messages = 0
+        self._chunks_done = 0
+        self._syncs = 0
+        self._max_sync_latency_s = 0.0
+        self._unsynced_since: float | None = None  # monotonic time of oldest unsynced write
+        self._writer = self._open_next()
+        self._flusher = threading.Thread(target=self._flush_loop, name="logs-recorder-flush",
+                                         daemon=True)
+        self._flusher.start()
+
+    # -- files -----------------------------------------------------------------------------
+    def _open_next(self) -> McapFileWriter:
+        if self._split:
+            index = len(self.paths)
+            path = self._base.with_name(f"{self._base.stem}_{index:04d}{self._base.suffix}")
+        else:
+            path = self._base
+        try:
+            writer = McapFileWriter(path, **self._writer_kw)
+        except FileExistsError as exc:
+            raise RecorderError(f"{path}: exists (pass overwrite=True to replace it)") from exc
+        if self._metadata:
+            writer.add_metadata("hil.recorder", self._metadata)
+        self.paths.append(path)
+        self._channel_ids: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
+        self._file_first_ns: int | None = None
+        return writer
+
+    def _roll_over(self) -> None:
+        old = self._writer
+        self._chunks_done += old.chunk_count + (0 if old.chunk_empty else 1)
+        with self._io_lock:
+            old.close()
+        self._writer = self._open_next()
+
+    # -- writing ---------------------------------------------------------------------------
+    def _encode(self, message: Any) -> tuple[str, bytes, bytes]:
+        cls = type(message)
+        enc = self._encodings.get(cls)
+        if isinstance(message, Message):
+            data = message.SerializeToString()
+            if enc is None:
+                fds = build_file_descriptor_set(cls).SerializeToString()
+                enc = self._encodings[cls] = _Encoded(message.DESCRIPTOR.full_name, fds)
+            return enc.schema_name, enc.schema_data, data
+        data = CODEC.encode(message)  # SchemaError for anything else
+        if enc is None:
+            enc = self._encodings[cls] = _Encoded(
+                CODEC.schema_name(cls), CODEC.file_descriptor_set
+            )
+        return enc.schema_name, enc.schema_data, data
+
+    def write(
+        self,
+        topic: str,
+        message: Any,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Record ``message`` (a :mod:`logs.schemas` dataclass or a protobuf message).
+
+        ``log_time_ns``: host receive time, integer ns since the Unix epoch. ``publish_time_ns``:
+        the device's stamp where it has one (defaults to ``log_time_ns``). The channel and its
+        schema are registered on the topic's first message. Thread-safe.
+        """
+        if publish_time_ns is None:
+            publish_time_ns = log_time_ns
+        for name, value in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
+            if type(value) is not int or not 0 <= value <= _MAX_U64:
+                raise RecorderError(f"{topic}: {name} must be an int in [0, 2**64), not {value!r}")
+        schema_name, schema_data, data = self._encode(message)
+        spec = TOPICS.get(topic)
+        if spec is not None and spec.schema_name != schema_name:
+            raise SchemaError(f"{topic} carries {spec.schema_name}, not {schema_name}")
+        with self._lock:
+            if self._closed:
+                raise RecorderError(f"{self._base}: recorder is closed")
+            known = self._topic_schema.setdefault(topic, schema_name)
+            if known != schema_name:
+                raise SchemaError(f"{topic} was recorded as {known}, not {schema_name}")
+            self._maybe_split(log_time_ns)
+            writer = self._writer
+            channel_id = self._channel_ids.get(topic)
+            if channel_id is None:
+                channel_id = self._register(topic, schema_name, schema_data)
+            sequence = self._sequence.get(topic, 0)
+            self._sequence[topic] = sequence + 1
+            if self._file_first_ns is None:
+                self._file_first_ns = log_time_ns
+            try:
+                writer.add_message(channel_id, sequence, log_time_ns, publish_time_ns, data)
+            except OSError as exc:
+                raise RecorderError(f"{writer.path}: write failed: {exc}") from exc
+            self._messages += 1
+            if self._unsynced_since is None:
+                self._unsynced_since = time.monotonic()
+                self._wake.notify()
+
+    def _register(self, topic: str, schema_name: str, schema_data: bytes) -> int:
+        writer = self._writer
+        schema_id = self._schema_ids.get(schema_name)
+        if schema_id is None:
+            schema_id = self._schema_ids[schema_name] = len(self._schema_ids) + 1
+            writer.add_schema(schema_id, schema_name, SCHEMA_ENCODING, schema_data)
+        channel_id = self._channel_ids[topic] = len(self._channel_ids) + 1
+        writer.add_channel(channel_id, topic, MESSAGE_ENCODING, schema_id)
+        return channel_id
+
+    def _maybe_split(self, log_time_ns: int) -> None:
+        if not self._split or self._writer.message_count == 0:
+            return
+        too_big = self._split_bytes is not None and self._writer.size_bytes >= self._split_bytes
+        first = self._file_first_ns
+        too_long = (
+            self._split_duration_ns is not None
+            and first is not None
+            and log_time_ns - first >= self._split_duration_ns
+        )
+        if too_big or too_long:
+            self._roll_over()
+
+    # -- durability ------------------------------------------------------------------------
+    def _flush_loop(self) -> None:
+        while True:
+            with self._lock:
+                since: float | None = None
+                while not self._closed:
+                    since = self._unsynced_since
+                    if since is None:
+                        self._wake.wait()
+                        continue
+                    remaining = since + self._sync_after_s - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._wake.wait(remaining)
+                if self._closed or since is None:
+                    return
+                writer = self._writer
+                try:
+                    writer.finish_chunk()
+                except OSError as exc:
+                    log.error("%s: cannot write chunk: %s", writer.path, exc)
+                self._unsynced_since = None
+            with self._io_lock:
+                try:
+                    writer.sync()
+                except OSError as exc:
+                    log.error("%s: fsync failed: %s", writer.path, exc)
+            latency = time.monotonic() - since
+            self._syncs += 1
+            self._max_sync_latency_s = max(self._max_sync_latency_s, latency)
+            if latency > self.flush_interval_s:
+                log.warning("%s: flush took %.3f s, over the %.3f s crash-loss bound",
+                            writer.path, latency, self.flush_interval_s)
+
+    def flush(self) -> None:
+        """Close the open chunk and fsync now."""
+        with self._lock:
+            if self._closed:
+                return
+            writer = self._writer
+            writer.finish_chunk()
+            self._unsynced_since = None
+        with self._io_lock:
+            writer.sync()
+
+    def stats(self) -> RecorderStats:
+        with self._lock:
+            w = self._writer
+            chunks = self._chunks_done + w.chunk_count + (0 if w.chunk_empty else 1)
+            return RecorderStats(
+                messages=self._messages,
+                files=len(self.paths),
+                chunks=chunks if not self._closed else self._chunks_done,
+                syncs=self._syncs,
+                max_sync_latency_s=self._max_sync_latency_s,
+            )
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Write the last chunk and the summary, fsync and close. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._wake.notify_all()
+        self._flusher.join()
+        w = self._writer
+        self._chunks_done += w.chunk_count + (0 if w.chunk_empty else 1)
+        with self._io_lock:
+            w.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

@@ -1,0 +1,78 @@
+"""SIGKILL at a random (seeded) moment: everything written more than 1 s before the kill is
+recovered, and the recovered file reads fully with the official mcap reader."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from logs import read_messages, recover
+
+CHILD = Path(__file__).with_name("crash_writer_logs.py")
+TOPICS = {0: "/can/rx", 1: "/camera/image"}
+
+
+def _written(side: Path) -> list[tuple[str, int]]:
+    raw = side.read_bytes()
+    raw = raw[: len(raw) // 9 * 9]
+    return [(TOPICS[k], t) for k, t in struct.iter_unpack("<BQ", raw)]
+
+
+def kill_and_recover(tmp_path: Path, seed: int, flush_interval_s: float = 1.0) -> dict[str, float]:
+    """Run the child, SIGKILL it after a seeded delay, recover; return figures."""
+    out, side = tmp_path / "crash.mcap", tmp_path / "side.bin"
+    delay_s = random.Random(seed).uniform(1.6, 3.0)
+    child = subprocess.Popen([sys.executable, str(CHILD), str(out), str(side),
+                              str(flush_interval_s)])
+    try:
+        deadline = time.monotonic() + 20
+        while not (side.exists() and side.stat().st_size > 0):
+            assert child.poll() is None, "child exited early"
+            assert time.monotonic() < deadline, "child did not start"
+            time.sleep(0.01)
+        time.sleep(delay_s)
+        kill_ns = time.time_ns()
+        os.kill(child.pid, signal.SIGKILL)
+    finally:
+        child.wait(timeout=10)
+    assert child.returncode == -signal.SIGKILL
+    written = _written(side)
+    fixed = tmp_path / "fixed.mcap"
+    before = out.read_bytes()
+    report = recover(out, fixed)
+    assert out.read_bytes() == before
+    with fixed.open("rb") as f:
+        official = {(ch.topic, m.log_time) for _s, ch, m in make_reader(f).iter_messages()}
+    ours = {(r.topic, r.log_time_ns) for r in read_messages(fixed)}
+    assert official == ours and len(ours) == report.messages
+    bound_ns = kill_ns - int(flush_interval_s * 1e9)
+    must_have = {w for w in written if w[1] < bound_ns}
+    missing = must_have - ours
+    assert not missing, f"{len(missing)} messages older than the bound lost"
+    assert ours <= set(written)
+    newest_kept = max(t for _topic, t in ours)
+    return {
+        "written": len(written),
+        "recovered": len(ours),
+        "lost": len(written) - len(ours),
+        "loss_window_s": (kill_ns - newest_kept) / 1e9,
+        "oldest_lost_age_s": max(
+            ((kill_ns - t) / 1e9 for w in set(written) - ours for t in [w[1]]), default=0.0),
+    }
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("seed", [20261212])
+def test_sigkill_loses_at_most_the_flush_interval(tmp_path: Path, seed: int) -> None:
+    figures = kill_and_recover(tmp_path, seed)
+    assert figures["recovered"] > 500
+    assert figures["oldest_lost_age_s"] <= 1.0
