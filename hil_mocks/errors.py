@@ -13,3 +13,27 @@ class ReplayMismatchError(MockError, AssertionError):
 
 class ReplayExhaustedError(MockError, EOFError):
     """A replay backend has no more recorded data to give."""
+
+
+class ReplayConfigError(MockError, ValueError):
+    """A replay backend was given a bad option (URL grammar, rate, end policy, topic)."""
+
+
+class ReplaySourceError(MockError, OSError):
+    """The log a replay backend reads is missing or holds nothing usable on the topic."""
+
+
+class SimConfigError(MockError, ValueError):
+    """A simulator or fault-injection configuration is wrong (unknown key, bad value)."""
+
+
+class PtyError(MockError, OSError):
+    """A pseudo-terminal could not be opened, or was used while unplugged or closed."""
+
+
+class CanLogFormatError(MockError, ValueError):
+    """A CAN log file has a format python-can (with the ``.mcap`` plug-in) cannot handle."""
+
+
+class DbcError(MockError, ValueError):
+    """A DBC file cannot be parsed."""

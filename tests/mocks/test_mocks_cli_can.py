@@ -1,0 +1,87 @@
+"""``hil can decode`` / ``hil can convert``, including bad input (one line, exit 2)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.cli import main
+
+HONDA = "can/civic_19_type_r_turnonanddrive.log"
+DBC = "can/honda_wheel_speeds_subset.dbc"
+
+
+def test_convert_reports_counts(shared_data: Path, tmp_path: Path,
+                                capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "civic.mcap"
+    assert main(["can", "convert", str(shared_data / HONDA), str(out)]) == 0
+    assert "28835 frames read, 28835 written" in capsys.readouterr().out
+    asc = tmp_path / "civic.asc"
+    assert main(["can", "convert", str(out), str(asc)]) == 0
+    back = list(can.LogReader(asc))
+    assert len(back) == 28835
+    assert [(m.arbitration_id, bytes(m.data)) for m in back[:50]] == [
+        (m.arbitration_id, bytes(m.data))
+        for m in itertools.islice(can.LogReader(shared_data / HONDA), 50)
+    ]
+
+
+def test_decode_wheel_speeds_json(shared_data: Path, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    mcap = tmp_path / "civic.mcap"
+    main(["can", "convert", str(shared_data / HONDA), str(mcap)])
+    capsys.readouterr()
+    rc = main(["can", "decode", str(mcap), "--dbc", str(shared_data / DBC),
+               "--messages", "WHEEL_SPEEDS", "--json"])
+    assert rc == 0
+    cap = capsys.readouterr()
+    rows = [json.loads(line) for line in cap.out.splitlines()]
+    assert len(rows) == 803 and {r["id"] for r in rows} == {0x1D0}
+    fl = [r["signals"]["WHEEL_SPEED_FL"] for r in rows]
+    assert fl[0] == 0 and fl[-1] == 0 and 9.0 < max(fl) < 10.5  # 0 -> ~9.5 km/h -> 0
+    assert "28835 frames, 803 decoded" in cap.err
+    assert "filtered out" in cap.err and "not in the DBC" in cap.err
+
+
+def test_decode_text_lines_and_undecodable_counted(shared_data: Path, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "x.log"
+    log.write_text("(1.000000) can0 1D0#0000000000000000\n"
+                   "(1.010000) can0 1D0#00\n"  # too short for WHEEL_SPEEDS: undecodable
+                   "(1.020000) can0 123#01\n")  # not in the DBC
+    assert main(["can", "decode", str(log), "--dbc", str(shared_data / DBC)]) == 0
+    cap = capsys.readouterr()
+    lines = cap.out.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("1.000000 0x1D0 WHEEL_SPEEDS WHEEL_SPEED_FL=0")
+    assert "3 frames, 1 decoded, 0 filtered out, 1 not in the DBC (1 ids), 1 undecodable" in cap.err
+    assert "0x1D0x1" in cap.err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["can", "decode", "{tmp}/missing.log", "--dbc", "{data}/" + DBC], "no such CAN log"),
+        (["can", "decode", "{data}/" + HONDA, "--dbc", "{tmp}/bad.dbc"], "cannot parse DBC"),
+        (["can", "decode", "{data}/" + HONDA, "--dbc", "{tmp}/none.dbc"], "no such DBC"),
+        (["can", "decode", "{tmp}/x.xyz", "--dbc", "{data}/" + DBC], "unknown CAN log format"),
+        (["can", "decode", "{data}/" + HONDA, "--dbc", "{data}/" + DBC, "--messages", "NOPE"],
+         "not in the DBC"),
+        (["can", "convert", "{data}/" + HONDA, "{tmp}/out.xyz"], "unknown CAN log format"),
+        (["can", "convert", "{tmp}/garbage.log", "{tmp}/out.mcap"], "cannot read as .log"),
+        (["can", "decode", "{tmp}/junk.mcap", "--dbc", "{data}/" + DBC], "junk.mcap"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(argv: list[str], needle: str, shared_data: Path,
+                                      tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "bad.dbc").write_text("BO_ this is not a dbc\n SG_ ???\n")
+    (tmp_path / "x.xyz").write_text("hello\n")
+    (tmp_path / "junk.mcap").write_bytes(b"\x00" * 64)
+    (tmp_path / "garbage.log").write_text("(1.0) can0 123#0102\n(xyz) can0 12#zz\n")
+    args = [a.format(tmp=tmp_path, data=shared_data) for a in argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hil: error:") and needle in err[0], err
