@@ -34,6 +34,7 @@ counted (``tap_errors``), never propagated into the receive path.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from typing import Any, Literal, Protocol, runtime_checkable
 
@@ -41,7 +42,7 @@ import can
 import serial
 
 from drivers.clock import Clock, SystemClock
-from drivers.errors import ConfigError, TransportError
+from drivers.errors import ConfigError, DecodeError, TransportError
 
 LOG = logging.getLogger(__name__)
 
@@ -52,8 +53,11 @@ Direction = Literal["rx", "tx"]
 class Tap(Protocol):
     """Receives a copy of every frame/chunk crossing a tapped transport."""
 
-    def on_can_frame(self, msg: can.Message, direction: Direction, channel: str) -> None:
-        """A CAN frame was received (``"rx"``) or sent (``"tx"``) on ``channel``."""
+    def on_can_frame(
+        self, msg: can.Message, direction: Direction, channel: str, stamp_ns: int
+    ) -> None:
+        """A CAN frame was received (``"rx"``) or sent (``"tx"``) on ``channel``; ``stamp_ns``
+        is ``msg.timestamp`` converted by :func:`can_timestamp_ns` (0: no stamp)."""
         ...
 
     def on_serial_chunk(
@@ -73,8 +77,17 @@ class Tap(Protocol):
 
 
 def can_timestamp_ns(msg: can.Message) -> int:
-    """python-can's float seconds to integer ns since the epoch (0 stays 0)."""
-    return round(msg.timestamp * 1e9)
+    """python-can's ``Message.timestamp`` (float s since the epoch) to integer ns; 0 stays 0.
+
+    The one place in the stack where python-can's float seconds become ns (taps get the result
+    as ``stamp_ns``). Rounded to the microsecond first: a float64 near 1.7e9 s resolves about
+    0.24 us, and every interface python-can ships stamps in us or coarser, so ``round(t * 1e9)``
+    would invent digits. A non-finite stamp raises :class:`~drivers.errors.DecodeError`.
+    """
+    t = msg.timestamp
+    if not math.isfinite(t):
+        raise DecodeError(f"CAN timestamp must be finite seconds, got {t!r}")
+    return round(t * 1_000_000) * 1000
 
 
 # --------------------------------------------------------------------------------------- CAN
@@ -166,7 +179,7 @@ class TappedBus(can.BusABC):
 
     def _call_tap(self, msg: can.Message, direction: Direction) -> None:
         try:
-            self._tap.on_can_frame(msg, direction, self.channel_name)
+            self._tap.on_can_frame(msg, direction, self.channel_name, can_timestamp_ns(msg))
         except Exception:
             self.tap_errors += 1
             LOG.exception("CAN tap failed on a %s frame (%d tap errors)", direction,

@@ -4,7 +4,7 @@
 
 Frames go to ``/can/rx`` or ``/can/tx`` (by ``Message.is_rx``) as ``hil.CanFrame`` through the
 project's :class:`logs.Recorder`; ``log_time`` = ``publish_time`` = the frame's timestamp
-(converted once by :func:`logs.timeconv.can_timestamp_to_ns`, microsecond resolution, so a
+(converted once by :func:`drivers.transport.can_timestamp_ns`, microsecond resolution, so a
 candump or ASC log survives ``.log -> .mcap -> .log`` exactly). The reader yields both topics in
 log-time order with the recorded timestamps and directions.
 
@@ -23,12 +23,12 @@ from typing import Any
 import can
 from can.io.generic import MessageReader, MessageWriter
 
+from drivers.transport import can_timestamp_ns
 from hil_mocks._source import CAN_TOPICS, _decoded, frame_to_message
 from hil_mocks.errors import CanLogFormatError, ReplaySourceError
 from logs import Recorder, read_messages
 from logs.errors import LogError
 from logs.schemas import CanFrame
-from logs.timeconv import can_timestamp_to_ns
 
 
 def _as_path(file: Any, role: str) -> Path:
@@ -79,7 +79,7 @@ class McapCanWriter(MessageWriter):
         self.frames_written = 0
 
     def on_message_received(self, msg: can.Message) -> None:
-        stamp_ns = can_timestamp_to_ns(msg.timestamp) if msg.timestamp else 0
+        stamp_ns = can_timestamp_ns(msg)
         direction = "rx" if msg.is_rx else "tx"
         data = bytes(msg.data or b"")
         frame = CanFrame(

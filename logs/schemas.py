@@ -35,7 +35,7 @@ class CanFrame:
     """One raw CAN (or CAN FD) frame as it crossed the bus, either direction.
 
     ``dlc`` is the data length in bytes (python-can's meaning, 0..64 for FD); ``stamp_ns`` is
-    the interface's own timestamp converted by :func:`logs.timeconv.can_timestamp_to_ns`
+    the interface's own timestamp converted by ``drivers.transport.can_timestamp_ns``
     (0 when the interface gave none).
     """
 

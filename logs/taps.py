@@ -14,7 +14,6 @@ from typing import Any, Protocol
 
 from logs.errors import LogError
 from logs.schemas import CanFrame, SerialChunk
-from logs.timeconv import can_timestamp_to_ns
 
 log = logging.getLogger(__name__)
 
@@ -66,13 +65,16 @@ class RecorderTap:
         self.errors = 0
         self.last_error: LogError | None = None
 
-    def on_can_frame(self, msg: Any, direction: str, channel: Any = None) -> None:
-        """Record one python-can ``Message`` (or anything with its attributes)."""
+    def on_can_frame(
+        self, msg: Any, direction: str, channel: Any = None, stamp_ns: int = 0
+    ) -> None:
+        """Record one python-can ``Message`` (or anything with its attributes).
+
+        ``stamp_ns`` is the frame's own stamp in ns, converted by the caller (the drivers'
+        ``can_timestamp_ns``, the one place float seconds become ns); 0 means none."""
         host_ns = self.clock.now_ns()
         try:
             data = bytes(msg.data or b"")
-            stamp = getattr(msg, "timestamp", 0.0) or 0.0
-            stamp_ns = can_timestamp_to_ns(stamp) if stamp else 0
             if channel is None:
                 channel = getattr(msg, "channel", None)
             frame = CanFrame(

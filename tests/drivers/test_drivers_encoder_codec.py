@@ -176,4 +176,4 @@ def test_fast_path_matches_codec(t: EncoderTicks, stamp_s: float) -> None:
     assert sample is not None and not isinstance(sample, EncoderStatus)
     assert (sample.left, sample.right, sample.device_time_ms, sample.status, sample.counter) == (
         t.left_ticks, t.right_ticks, t.board_time_ms, t.status, t.counter)
-    assert sample.frame_ns == round(stamp_s * 1e9)
+    assert sample.frame_ns == round(stamp_s * 1e6) * 1000

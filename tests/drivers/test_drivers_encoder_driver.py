@@ -75,7 +75,7 @@ def test_thread_mode_with_tap(channel: tuple[str, can.BusABC]) -> None:
     seen: list[tuple[str, int]] = []
 
     class Tap:
-        def on_can_frame(self, msg: can.Message, direction: str, ch: str) -> None:
+        def on_can_frame(self, msg: can.Message, direction: str, ch: str, stamp_ns: int) -> None:
             seen.append((direction, msg.arbitration_id))
 
         def on_serial_chunk(self, *args: object) -> None:  # pragma: no cover - CAN only

@@ -19,7 +19,7 @@ class RecordingTap:
         self.can: list[tuple[str, str, int, bytes]] = []
         self.serial: list[tuple[bytes, str, str, int, str | None]] = []
 
-    def on_can_frame(self, msg: can.Message, direction: str, channel: str) -> None:
+    def on_can_frame(self, msg: can.Message, direction: str, channel: str, stamp_ns: int) -> None:
         self.can.append((direction, channel, msg.arbitration_id, bytes(msg.data)))
 
     def on_serial_chunk(self, data: bytes, direction: str, port: str, host_ns: int,
@@ -104,7 +104,9 @@ def test_tapping_keeps_filters_given_at_open() -> None:
 
 def test_tap_errors_are_counted_not_raised() -> None:
     class Broken(RecordingTap):
-        def on_can_frame(self, msg: can.Message, direction: str, channel: str) -> None:
+        def on_can_frame(
+            self, msg: can.Message, direction: str, channel: str, stamp_ns: int
+        ) -> None:
             raise RuntimeError("tap down")
 
     with open_can("virtual:broken", tap=Broken()) as bus, open_can("virtual:broken") as peer:

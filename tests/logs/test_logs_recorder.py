@@ -148,7 +148,8 @@ def test_can_tap_with_python_can_messages(tmp_path: Path) -> None:
     with Recorder(path) as rec:
         tap = RecorderTap(rec, clock=clock)
         for i, m in enumerate(sent):
-            tap.on_can_frame(m, "rx" if i % 2 == 0 else "tx", "can0")
+            stamp_ns = round(m.timestamp * 1_000_000) * 1000
+            tap.on_can_frame(m, "rx" if i % 2 == 0 else "tx", "can0", stamp_ns)
         tap.on_can_frame(sent[0], "sideways", "can0")  # invalid: counted, not raised
     assert tap.frames == 4 and tap.errors == 1
     got = list(read_messages(path))
@@ -176,7 +177,7 @@ def test_can_tap_on_a_virtual_bus(tmp_path: Path) -> None:
             a.send(can.Message(arbitration_id=0x100 + i, data=[i] * 3, is_extended_id=False))
             msg = b.recv(timeout=1.0)
             assert msg is not None
-            tap.on_can_frame(msg, "rx", "logs-test")
+            tap.on_can_frame(msg, "rx", "logs-test", round(msg.timestamp * 1e6) * 1000)
     frames = [r.decode() for r in read_messages(path, topics=["/can/rx"])]
     assert [(f.arbitration_id, f.data) for f in frames] == [(0x100 + i, bytes([i] * 3))
                                                            for i in range(5)]

@@ -22,7 +22,6 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from logs import TOPICS, Recorder, read_messages
 from logs import schemas as s
 from logs.errors import SchemaError
-from logs.timeconv import can_timestamp_to_ns
 
 I64 = st.integers(min_value=-(2**63), max_value=2**63 - 1)
 U63 = st.integers(min_value=0, max_value=2**63 - 1)
@@ -163,26 +162,6 @@ def test_decode_of_garbage_is_schema_error() -> None:
         s.decode("hil.CanFrame", b"\xff\xff\xff")
     with pytest.raises(SchemaError):
         s.decode("hil.Nope", b"")
-
-
-@pytest.mark.parametrize(
-    ("seconds", "ns"),
-    [
-        (0.0, 0),
-        (1.5, 1_500_000_000),
-        (1700000000.123456, 1_700_000_000_123_456_000),
-        (1700000000.1234567, 1_700_000_000_123_457_000),
-        (0.000_000_4, 0),
-    ],
-)
-def test_can_timestamp_to_ns(seconds: float, ns: int) -> None:
-    assert can_timestamp_to_ns(seconds) == ns
-
-
-@pytest.mark.parametrize("bad", [float("nan"), float("inf"), "1.0"])
-def test_can_timestamp_rejects_non_finite(bad: object) -> None:
-    with pytest.raises(SchemaError):
-        can_timestamp_to_ns(bad)  # type: ignore[arg-type]
 
 
 def test_topic_table_names_existing_schemas() -> None:

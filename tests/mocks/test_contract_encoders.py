@@ -22,6 +22,7 @@ import pytest
 
 from drivers.clock import ManualClock
 from drivers.encoders import DiffDriveGeometry, EncoderDriver, EncoderDriverConfig, OdometryEvent
+from drivers.transport import can_timestamp_ns
 from hil_mocks.faults import FaultConfig, FaultInjector
 from hil_mocks.sim.encoder_board import EncoderBoardSim
 from hil_mocks.sim.links import ListFrameLink, SlcanPtyLink, VirtualBusLink
@@ -122,8 +123,8 @@ def _run_replay(tmp: Path, faults: FaultConfig) -> Run:
     with Recorder(log, overwrite=True) as rec:
         tap = RecorderTap(rec, clock=tap_clock)
         for m in frames:
-            tap_clock.now = round(m.timestamp * 1e9)
-            tap.on_can_frame(m, "rx", "sim")
+            tap_clock.now = can_timestamp_ns(m)
+            tap.on_can_frame(m, "rx", "sim", can_timestamp_ns(m))
     clock = ManualClock(1)
     bus = can.Bus(interface="mcap", channel=str(log))
     per_step = [len(s) for s in _split_by_step(frames)]
