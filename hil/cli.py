@@ -25,6 +25,7 @@ from slam.errors import SlamError
 #: command modules, in the order their subcommands appear in ``hil --help``
 COMMAND_MODULES = (
     "hil.commands.demo",
+    "hil.commands.simulate",
     "hil.commands.log",
     "hil.commands.can",
     "hil.commands.record",

@@ -1,0 +1,102 @@
+"""``hil simulate``: one simulated EKF-SLAM run written to an MCAP that Foxglove opens.
+
+The run is the paper experiment's (the same world, noise levels and seeding as
+``hil eval paper``); the MCAP holds the estimate, the truth, the map with covariance ellipses,
+the observations and every association decision, and a Foxglove layout is written beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.config import ConfigFileError
+from hil.eval_paper import PaperConfig, build_world, run_seed
+from hil.slam_mcap import SlamRunWriter
+from logs import Recorder
+from slam.association.base import AssociationResult, Scan
+from slam.ekf import EkfSlam
+from slam.evaluation import RunResult, run_method
+from slam.sim import noise_params, simulate_run
+
+LAYOUT = Path(__file__).resolve().parents[1] / "layouts" / "slam_demo.foxglove-layout.json"
+#: the MCAP's clock starts here (the simulator's t = 0), 2026-01-01T00:00:00Z
+EPOCH_NS = 1_767_225_600_000_000_000
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("simulate", help="one simulated SLAM run to MCAP (+ Foxglove layout)")
+    p.add_argument("--method", default="lsda", help="associator (known, nn, jcbb, lsda, ...)")
+    p.add_argument("--noise", default="low", choices=["low", "high"])
+    p.add_argument("--run", type=int, default=0, help="run index (selects the noise draw)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--map", default=None, help="landmark CSV (default: the generated map)")
+    p.add_argument("--waypoints", type=int, default=None, help="use only the first N waypoints")
+    p.add_argument("-o", "--out", required=True, help="output .mcap file")
+    p.set_defaults(func=run)
+
+
+def simulate_to_mcap(
+    out: Path,
+    *,
+    method: str = "lsda",
+    noise: str = "low",
+    run_index: int = 0,
+    seed: int = 0,
+    map_file: Path | None = None,
+    route_waypoints: int | None = None,
+) -> RunResult:
+    """Run one seeded SLAM run and write it to ``out`` (and the layout beside it)."""
+    cfg = PaperConfig(runs=1, noises=(noise,), methods=(method,), seed=seed, map_file=map_file,
+                      route_waypoints=route_waypoints, workers=0)
+    cfg.check()
+    world = build_world(cfg)
+    seq = run_seed(seed, noise, run_index)
+    sim = simulate_run(world.landmarks, world.route, noise_params(noise),
+                       np.random.default_rng(seq), world.vehicle)
+    dt_ns = round(world.vehicle.control_dt_s * 1e9)
+    with Recorder(out, overwrite=True, metadata={"method": method, "noise": noise,
+                                                 "world": world.description}) as rec:
+        writer = SlamRunWriter(rec, method)
+        writer.write_truth_map(EPOCH_NS, world.landmarks)
+
+        def on_scan(k: int, ekf: EkfSlam, scan: Scan, result: AssociationResult) -> None:
+            t_ns = EPOCH_NS + int(sim.scan_steps[k]) * dt_ns
+            n = ekf.n_landmarks
+            writer.write_scan(
+                t_ns,
+                est_pose=ekf.pose, pose_cov=ekf.pose_cov,
+                landmarks_xy=ekf.landmarks,
+                landmark_covs=np.array([ekf.landmark_cov(j) for j in range(n)]).reshape(-1, 2, 2),
+                true_pose=sim.true_pose_at_scan(k), z=scan.z, noise_cov=scan.noise_cov,
+                true_ids=scan.true_ids, pairs=result.pairs, new=result.new,
+                discarded=result.discarded, time_s=result.diagnostics.time_s,
+                joint_nis=result.diagnostics.joint_nis, fallbacks=result.diagnostics.fallbacks,
+            )
+
+        result = run_method(sim, method, seed=int(seq.generate_state(1)[0]),
+                            run_index=run_index, on_scan=on_scan)
+    shutil.copyfile(LAYOUT, out.with_name(LAYOUT.name))
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.suffix.lower() != ".mcap":
+        raise ConfigFileError(f"{out}: output must be a .mcap file")
+    res = simulate_to_mcap(out, method=args.method, noise=args.noise, run_index=args.run,
+                           seed=args.seed, map_file=Path(args.map) if args.map else None,
+                           route_waypoints=args.waypoints)
+    totals: dict[str, Any] = res.totals()
+    nees = res.nees[: res.scans_done]
+    print(f"hil simulate: {args.method}/{args.noise} run {args.run}: {res.scans_done} scans, "
+          f"mean pose NEES {float(np.nanmean(nees)):.2f}, associations {totals}, "
+          f"{res.duplicates} duplicate landmarks" + (f", FAILED: {res.failure}" if res.failure
+                                                     else ""))
+    print(f"hil simulate: wrote {out} and {out.with_name(LAYOUT.name)} (Foxglove: open the file, "
+          "then import the layout)")
+    return 0

@@ -1,0 +1,156 @@
+"""Write a SLAM run to MCAP in Foxglove well-known schemas (composition: formatting only).
+
+Per scan: ``/slam/pose`` and ``/groundtruth/pose`` (``foxglove.PoseInFrame``),
+``/slam/pose_covariance``, ``/slam/map`` (``foxglove.SceneUpdate``: each landmark a flat
+sphere sized and turned as its 2-sigma covariance ellipse, and the estimated path),
+``/groundtruth/landmarks`` (once), ``/perception/landmarks``, ``/slam/associations`` and
+``/tf`` (map -> base_link). Times are the scan times in integer ns from the run's start stamp.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
+
+from logs import Recorder
+from logs.schemas import (
+    AssociationPair,
+    LandmarkObservation,
+    LandmarkObservations,
+    PoseCovariance,
+    SlamAssociations,
+)
+
+MAP_FRAME = "map"
+ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
+TRUTH_COLOR = Color(r=0.2, g=0.8, b=0.2, a=0.9)
+
+
+def _stamp(t_ns: int) -> Timestamp:
+    return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
+
+
+def _yaw(theta_rad: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(theta_rad / 2), w=math.cos(theta_rad / 2))
+
+
+def _pose(x: float, y: float, theta: float) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw(theta))
+
+
+def ellipse_sphere(
+    xy: np.ndarray, cov: np.ndarray, color: Color, n_sigma: float = 2.0
+) -> SpherePrimitive:
+    """A flat sphere whose x/y sizes are the ``n_sigma`` ellipse axes of ``cov`` (2, 2)."""
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    vals = np.clip(vals, 1e-12, None)
+    angle = math.atan2(vecs[1, 1], vecs[0, 1])  # direction of the major axis
+    major, minor = 2 * n_sigma * math.sqrt(vals[1]), 2 * n_sigma * math.sqrt(vals[0])
+    return SpherePrimitive(
+        pose=_pose(float(xy[0]), float(xy[1]), angle),
+        size=Vector3(x=major, y=minor, z=0.05),
+        color=color,
+    )
+
+
+@dataclass
+class SlamRunWriter:
+    """Writes one run, scan by scan, into an open :class:`logs.Recorder`."""
+
+    recorder: Recorder
+    method: str
+    path_xy: list[tuple[float, float]] = field(default_factory=list)
+
+    def write_truth_map(self, t_ns: int, landmarks_xy: np.ndarray) -> None:
+        spheres = [
+            SpherePrimitive(pose=_pose(float(x), float(y), 0.0),
+                            size=Vector3(x=0.4, y=0.4, z=0.4), color=TRUTH_COLOR)
+            for x, y in landmarks_xy
+        ]
+        entity = SceneEntity(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, id="truth",
+                             spheres=spheres)
+        self.recorder.write("/groundtruth/landmarks", SceneUpdate(entities=[entity]),
+                            log_time_ns=t_ns)
+
+    def write_scan(
+        self,
+        t_ns: int,
+        *,
+        est_pose: np.ndarray,
+        pose_cov: np.ndarray,
+        landmarks_xy: np.ndarray,
+        landmark_covs: np.ndarray,
+        true_pose: np.ndarray | None,
+        z: np.ndarray,
+        noise_cov: np.ndarray,
+        true_ids: tuple[int, ...] | None,
+        pairs: list[tuple[int, int]],
+        new: list[int],
+        discarded: list[int],
+        time_s: float,
+        joint_nis: float,
+        fallbacks: list[str],
+    ) -> None:
+        rec = self.recorder
+        x, y, th = (float(v) for v in est_pose)
+        rec.write("/slam/pose", PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
+                                            pose=_pose(x, y, th)), log_time_ns=t_ns)
+        rec.write("/slam/pose_covariance",
+                  PoseCovariance(stamp_ns=t_ns, frame_id=MAP_FRAME,
+                                 covariance=tuple(float(v) for v in pose_cov.ravel())),
+                  log_time_ns=t_ns)
+        if true_pose is not None:
+            rec.write("/groundtruth/pose",
+                      PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
+                                  pose=_pose(*(float(v) for v in true_pose))),
+                      log_time_ns=t_ns)
+        tf = FrameTransform(timestamp=_stamp(t_ns), parent_frame_id=MAP_FRAME,
+                            child_frame_id="base_link", translation=Vector3(x=x, y=y, z=0.0),
+                            rotation=_yaw(th))
+        rec.write("/tf", FrameTransforms(transforms=[tf]), log_time_ns=t_ns)
+        self.path_xy.append((x, y))
+        spheres = [ellipse_sphere(landmarks_xy[j], landmark_covs[j], ESTIMATE_COLOR)
+                   for j in range(landmarks_xy.shape[0])]
+        path = LinePrimitive(type=LinePrimitive.Type.LINE_STRIP, thickness=0.2,
+                             scale_invariant=False, color=ESTIMATE_COLOR,
+                             points=[Point3(x=px, y=py, z=0.0) for px, py in self.path_xy])
+        entity = SceneEntity(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, id="estimate",
+                             spheres=spheres, lines=[path])
+        rec.write("/slam/map", SceneUpdate(entities=[entity]), log_time_ns=t_ns)
+        covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
+        observations = tuple(
+            LandmarkObservation(
+                range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
+                covariance=tuple(float(v) for v in covs[i].ravel()),
+                true_id=None if true_ids is None else int(true_ids[i]),
+            )
+            for i in range(len(z))
+        )
+        rec.write("/perception/landmarks",
+                  LandmarkObservations(stamp_ns=t_ns, observations=observations),
+                  log_time_ns=t_ns)
+        rec.write(
+            "/slam/associations",
+            SlamAssociations(
+                stamp_ns=t_ns, method=self.method,
+                pairs=tuple(AssociationPair(observation_index=i, landmark_id=j) for i, j in pairs),
+                new=tuple(new), discarded=tuple(discarded), time_s=time_s,
+                joint_nis=joint_nis, fallback="; ".join(fallbacks),
+            ),
+            log_time_ns=t_ns,
+        )
