@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Unpack
 
 import numpy as np
 
 from slam.association.base import AssociationResult, Scan, ScanDiagnostics
 from slam.association.prediction import (
-    CHI2_2_AUGMENT,
     CHI2_2_GATE,
     Prediction,
     chi2_gate,
@@ -39,8 +39,8 @@ from slam.association.prediction import (
     predict_landmarks,
     scan_noise,
 )
+from slam.association.settings import GatedAssociator, JointGateOptions
 from slam.ekf import EkfSlam
-from slam.models.observation import SensorFov
 
 DEFAULT_NODE_BUDGET = 10_000
 
@@ -202,43 +202,32 @@ def jcbb_search(
     return JcbbOutcome(sorted(best_pairs), best_nis, min(nodes, node_budget), budget_hit)
 
 
-class JcbbAssociator:
-    """Joint compatibility branch and bound with a node budget (see the module docstring)."""
+class JcbbAssociator(GatedAssociator):
+    """Joint compatibility branch and bound with a node budget (see the module docstring);
+    the shared options are :class:`~slam.association.settings.JointGateOptions`."""
 
     name = "jcbb"
 
     def __init__(
-        self,
-        *,
-        seed: int = 0,
-        fov: SensorFov | None = None,
-        gate: float = CHI2_2_GATE,
-        augment_gate: float = CHI2_2_AUGMENT,
-        joint_p: float = 0.99,
-        widen_sigma: float = 3.0,
-        node_budget: int = DEFAULT_NODE_BUDGET,
+        self, *, node_budget: int = DEFAULT_NODE_BUDGET, **options: Unpack[JointGateOptions]
     ) -> None:
-        self.seed = seed  # JCBB is deterministic; kept for the common constructor
-        self.fov = SensorFov() if fov is None else fov
-        self.gate = gate
-        self.augment_gate = augment_gate
-        self.joint_p = joint_p
-        self.widen_sigma = widen_sigma
+        super().__init__(**options)  # the seed is kept for the common constructor only
         self.node_budget = int(node_budget)
 
     def associate(self, ekf: EkfSlam, scan: Scan) -> AssociationResult:
-        pred = predict_landmarks(ekf, self.fov, self.widen_sigma)
+        cfg = self.settings
+        pred = predict_landmarks(ekf, cfg.fov, cfg.widen_sigma)
         dist = individual_compatibility(ekf, scan, pred)
         outcome = jcbb_search(
             ekf,
             scan,
             pred,
             dist,
-            gate=self.gate,
-            joint_p=self.joint_p,
+            gate=cfg.gate,
+            joint_p=cfg.joint_p,
             node_budget=self.node_budget,
         )
-        return jcbb_result(self.name, scan, pred, dist, outcome, self.augment_gate, self.gate)
+        return jcbb_result(self.name, scan, pred, dist, outcome, cfg.augment_gate, cfg.gate)
 
 
 def jcbb_result(

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, Unpack
 
 import numpy as np
 
@@ -47,7 +47,7 @@ from slam.association._lsda_common import (
 )
 from slam.association.base import AssociationResult, Scan
 from slam.association.jcbb import DEFAULT_NODE_BUDGET, jcbb_result, jcbb_search
-from slam.association.prediction import CHI2_2_AUGMENT, CHI2_2_GATE
+from slam.association.settings import GatedAssociator, JointGateOptions
 from slam.association.tsp import (
     HELD_KARP_MAX_POINTS,
     anneal_tour,
@@ -57,7 +57,6 @@ from slam.association.tsp import (
 )
 from slam.ekf import EkfSlam
 from slam.errors import SlamError
-from slam.models.observation import SensorFov
 
 TourMethod = Literal["anneal", "held-karp", "local"]
 
@@ -220,50 +219,60 @@ def viterbi_chain(
     return scorer.best_labelling(chain)
 
 
-class LsdaAssociator:
-    """Landmark sequence data association (LSDA.md section 3); options with defaults."""
+class PipelineOptions(JointGateOptions, total=False):
+    """The keyword options of :class:`VerifiedPipeline` (``lsda`` and ``lsda-literal``)."""
 
-    name = "lsda"
+    refits: int
+    heading_sigmas: float
+    tour: TourMethod
+    anneal_options: dict[str, Any] | None
+    jcbb_node_budget: int
+    min_pairs: int
+
+
+class VerifiedPipeline(GatedAssociator):
+    """The scan pipeline ``lsda`` and ``lsda-literal`` share: the frame (step 0-1), tours,
+    the JCBB fallback, the weak-hypothesis rule and the result (step 8). A subclass supplies
+    only its hypothesis step, :meth:`_search` (correlation, seeds and their verification), and
+    :meth:`_too_few` (when the scan goes to JCBB instead)."""
+
+    #: what :meth:`_search` verifies, for the fallback note when nothing survives
+    hypothesis_kind: ClassVar[str] = "hypothesis"
+    #: whether the JCBB fallback's diagnostics carry the hypothesis tallies
+    jcbb_tallies: ClassVar[bool] = True
 
     def __init__(
         self,
         *,
-        seed: int = 0,
-        fov: SensorFov | None = None,
-        gate: float = CHI2_2_GATE,
-        augment_gate: float = CHI2_2_AUGMENT,
-        joint_p: float = 0.99,
-        widen_sigma: float = 3.0,
-        n_cuts: int = 3,
-        iterations: int = 2,
         refits: int = 3,
         heading_sigmas: float = 4.0,
-        new_penalty: float = DEFAULT_NEW_PENALTY,
         tour: TourMethod = "local",
         anneal_options: dict[str, Any] | None = None,
         jcbb_node_budget: int = DEFAULT_NODE_BUDGET,
         min_pairs: int = 3,
+        **options: Unpack[JointGateOptions],
     ) -> None:
         if tour not in ("anneal", "held-karp", "local"):
             raise SlamError(f"tour must be 'anneal', 'held-karp' or 'local', got {tour!r}")
-        if n_cuts < 1 or iterations < 1 or refits < 1:
-            raise SlamError("n_cuts, iterations and refits must be >= 1")
-        self.seed = int(seed)
-        self.fov = SensorFov() if fov is None else fov
-        self.gate = gate
-        self.augment_gate = augment_gate
-        self.joint_p = joint_p
-        self.widen_sigma = widen_sigma
-        self.n_cuts = n_cuts
-        self.iterations = iterations
+        super().__init__(**options)
         self.refits = refits
         self.heading_sigmas = heading_sigmas
-        self.new_penalty = new_penalty
         self.tour = tour
         self.anneal_options = dict(anneal_options or {})
         self.jcbb_node_budget = jcbb_node_budget
         self.min_pairs = int(min_pairs)
         self._scan_counter = 0
+
+    # ---- the hooks ---------------------------------------------------------------------
+    def _too_few(self, frame: ScanFrame) -> str | None:
+        """Why the scan is too small for the hypothesis step (then JCBB), or None."""
+        raise NotImplementedError
+
+    def _search(
+        self, frame: ScanFrame, rng: np.random.Generator, tally: Tally
+    ) -> Hypothesis | None:
+        """The best verified hypothesis, or None."""
+        raise NotImplementedError
 
     # ---- tours -------------------------------------------------------------------------
     def _tour(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -275,41 +284,72 @@ class LsdaAssociator:
 
     # ---- the scan ----------------------------------------------------------------------
     def associate(self, ekf: EkfSlam, scan: Scan) -> AssociationResult:
-        rng = np.random.default_rng([self.seed, self._scan_counter])
+        cfg = self.settings
+        rng = np.random.default_rng([cfg.seed, self._scan_counter])
         self._scan_counter += 1
         frame = build_frame(
-            ekf, scan, self.fov, self.widen_sigma, self.gate, self.augment_gate, self.joint_p
+            ekf, scan, cfg.fov, cfg.widen_sigma, cfg.gate, cfg.augment_gate, cfg.joint_p
         )
         tally = Tally()
         if not frame.compatible.any():
             return prior_frame_result(self.name, frame, tally)
-        if frame.m < 3:
-            tally.fallbacks.append(f"lsda: {frame.m} observations < 3: jcbb")
+        too_few = self._too_few(frame)
+        if too_few is not None:
+            tally.fallbacks.append(f"{self.name}: {too_few}: jcbb")
             return self._jcbb(frame, tally)
         best = self._search(frame, rng, tally)
         if best is None:
-            tally.fallbacks.append("lsda: no hypothesis survived verification: jcbb")
+            tally.fallbacks.append(
+                f"{self.name}: no {self.hypothesis_kind} survived verification: jcbb"
+            )
             return self._jcbb(frame, tally)
         if is_weak(frame, best, self.min_pairs):
             tally.fallbacks.append(
-                f"lsda: {len(best.pairs)} ambiguous pairings < {self.min_pairs}: none kept"
+                f"{self.name}: {len(best.pairs)} ambiguous pairings < {self.min_pairs}: none kept"
             )
             return prior_frame_result(self.name, frame, tally)
         return hypothesis_result(self.name, frame, best, tally)
 
     def _jcbb(self, frame: ScanFrame, tally: Tally) -> AssociationResult:
+        cfg = self.settings
         outcome = jcbb_search(
-            frame.ekf, frame.scan, frame.pred, frame.dist, gate=self.gate,
-            joint_p=self.joint_p, node_budget=self.jcbb_node_budget,
+            frame.ekf, frame.scan, frame.pred, frame.dist, gate=cfg.gate,
+            joint_p=cfg.joint_p, node_budget=self.jcbb_node_budget,
         )
         result = jcbb_result(
-            self.name, frame.scan, frame.pred, frame.dist, outcome, self.augment_gate,
-            self.gate, tally.fallbacks,
+            self.name, frame.scan, frame.pred, frame.dist, outcome, cfg.augment_gate,
+            cfg.gate, tally.fallbacks,
         )
-        result.diagnostics.extra.update(
-            hypotheses=tally.hypotheses, rejected=tally.rejected, tours=tally.tours
-        )
+        if self.jcbb_tallies:
+            result.diagnostics.extra.update(
+                hypotheses=tally.hypotheses, rejected=tally.rejected, tours=tally.tours
+            )
         return result
+
+
+class LsdaAssociator(VerifiedPipeline):
+    """Landmark sequence data association (LSDA.md section 3); options with defaults: its
+    own and the shared :class:`PipelineOptions`."""
+
+    name = "lsda"
+
+    def __init__(
+        self,
+        *,
+        n_cuts: int = 3,
+        iterations: int = 2,
+        new_penalty: float = DEFAULT_NEW_PENALTY,
+        **options: Unpack[PipelineOptions],
+    ) -> None:
+        super().__init__(**options)
+        if n_cuts < 1 or iterations < 1 or self.refits < 1:
+            raise SlamError("n_cuts, iterations and refits must be >= 1")
+        self.n_cuts = n_cuts
+        self.iterations = iterations
+        self.new_penalty = new_penalty
+
+    def _too_few(self, frame: ScanFrame) -> str | None:
+        return f"{frame.m} observations < 3" if frame.m < 3 else None
 
     def _search(
         self, frame: ScanFrame, rng: np.random.Generator, tally: Tally

@@ -18,34 +18,14 @@ locally, so only fragments of the two signals align.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Unpack
 
 import numpy as np
 
-from slam.association._lsda_common import (
-    Hypothesis,
-    ScanFrame,
-    Tally,
-    build_frame,
-    hypothesis_result,
-    is_weak,
-    prior_frame_result,
-    verify,
-)
-from slam.association.base import AssociationResult, Scan
-from slam.association.jcbb import DEFAULT_NODE_BUDGET, jcbb_result, jcbb_search
-from slam.association.lsda import TourMethod
-from slam.association.prediction import CHI2_2_AUGMENT, CHI2_2_GATE
-from slam.association.tsp import (
-    HELD_KARP_MAX_POINTS,
-    anneal_tour,
-    held_karp_tour,
-    local_tour,
-)
-from slam.ekf import EkfSlam
+from slam.association._lsda_common import Hypothesis, ScanFrame, Tally, verify
+from slam.association.lsda import PipelineOptions, VerifiedPipeline
 from slam.errors import SlamError
 from slam.geometry import wrap_angle
-from slam.models.observation import SensorFov
 
 
 def tour_signal(points: np.ndarray, order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,95 +67,38 @@ def window_scores(
     return score
 
 
-class LsdaLiteralAssociator:
-    """Tour-against-tour windowed correlation, verified like ``lsda`` (module docstring)."""
+class LsdaLiteralAssociator(VerifiedPipeline):
+    """Tour-against-tour windowed correlation, verified like ``lsda`` (module docstring):
+    ``lsda``'s pipeline with this hypothesis step; options ``window``, ``peaks`` and the shared
+    :class:`~slam.association.lsda.PipelineOptions`."""
 
     name = "lsda-literal"
+    hypothesis_kind = "peak"
+    jcbb_tallies = False
 
     def __init__(
-        self,
-        *,
-        seed: int = 0,
-        fov: SensorFov | None = None,
-        gate: float = CHI2_2_GATE,
-        augment_gate: float = CHI2_2_AUGMENT,
-        joint_p: float = 0.99,
-        widen_sigma: float = 3.0,
-        window: int = 5,
-        peaks: int = 5,
-        refits: int = 3,
-        heading_sigmas: float = 4.0,
-        tour: TourMethod = "local",
-        anneal_options: dict[str, Any] | None = None,
-        jcbb_node_budget: int = DEFAULT_NODE_BUDGET,
-        min_pairs: int = 3,
+        self, *, window: int = 5, peaks: int = 5, **options: Unpack[PipelineOptions]
     ) -> None:
-        if tour not in ("anneal", "held-karp", "local"):
-            raise SlamError(f"tour must be 'anneal', 'held-karp' or 'local', got {tour!r}")
+        super().__init__(**options)
         if window < 2 or peaks < 1:
             raise SlamError("window must be >= 2 and peaks >= 1")
-        self.seed = int(seed)
-        self.fov = SensorFov() if fov is None else fov
-        self.gate = gate
-        self.augment_gate = augment_gate
-        self.joint_p = joint_p
-        self.widen_sigma = widen_sigma
         self.window = window
         self.peaks = peaks
-        self.refits = refits
-        self.heading_sigmas = heading_sigmas
-        self.tour = tour
-        self.anneal_options = dict(anneal_options or {})
-        self.jcbb_node_budget = jcbb_node_budget
-        self.min_pairs = int(min_pairs)
-        self._scan_counter = 0
 
-    def _tour(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        if self.tour == "held-karp" and points.shape[0] <= HELD_KARP_MAX_POINTS:
-            return held_karp_tour(points)
-        if self.tour == "local":
-            return local_tour(points)
-        return anneal_tour(points, rng, **self.anneal_options)
+    def _in_view(self, frame: ScanFrame) -> np.ndarray:
+        """The prediction columns inside the (not widened) field of view."""
+        return np.flatnonzero(self.settings.fov.contains(frame.q))
 
-    def associate(self, ekf: EkfSlam, scan: Scan) -> AssociationResult:
-        rng = np.random.default_rng([self.seed, self._scan_counter])
-        self._scan_counter += 1
-        frame = build_frame(
-            ekf, scan, self.fov, self.widen_sigma, self.gate, self.augment_gate, self.joint_p
-        )
-        tally = Tally()
-        if not frame.compatible.any():
-            return prior_frame_result(self.name, frame, tally)
-        in_view = np.flatnonzero(self.fov.contains(frame.q))
-        if frame.m < 3 or in_view.size < 3:
-            tally.fallbacks.append(
-                f"lsda-literal: {frame.m} observations, {in_view.size} predicted in view: jcbb"
-            )
-            return self._jcbb(frame, tally)
-        best = self._search(frame, in_view, rng, tally)
-        if best is None:
-            tally.fallbacks.append("lsda-literal: no peak survived verification: jcbb")
-            return self._jcbb(frame, tally)
-        if is_weak(frame, best, self.min_pairs):
-            tally.fallbacks.append(
-                f"lsda-literal: {len(best.pairs)} ambiguous pairings < {self.min_pairs}: none kept"
-            )
-            return prior_frame_result(self.name, frame, tally)
-        return hypothesis_result(self.name, frame, best, tally)
-
-    def _jcbb(self, frame: ScanFrame, tally: Tally) -> AssociationResult:
-        outcome = jcbb_search(
-            frame.ekf, frame.scan, frame.pred, frame.dist, gate=self.gate,
-            joint_p=self.joint_p, node_budget=self.jcbb_node_budget,
-        )
-        return jcbb_result(
-            self.name, frame.scan, frame.pred, frame.dist, outcome, self.augment_gate,
-            self.gate, tally.fallbacks,
-        )
+    def _too_few(self, frame: ScanFrame) -> str | None:
+        n_view = self._in_view(frame).size
+        if frame.m < 3 or n_view < 3:
+            return f"{frame.m} observations, {n_view} predicted in view"
+        return None
 
     def _search(
-        self, frame: ScanFrame, in_view: np.ndarray, rng: np.random.Generator, tally: Tally
+        self, frame: ScanFrame, rng: np.random.Generator, tally: Tally
     ) -> Hypothesis | None:
+        in_view = self._in_view(frame)
         obs_order = self._tour(frame.p, rng)
         pred_order = in_view[self._tour(frame.q[in_view], rng)]
         tally.tours += 2

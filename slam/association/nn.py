@@ -8,42 +8,34 @@ it is discarded as ambiguous (Bailey's ``data_associate.m``: accept gate, augmen
 
 from __future__ import annotations
 
+from typing import Unpack
+
 from slam.association.base import AssociationResult, Scan, ScanDiagnostics
 from slam.association.prediction import (
-    CHI2_2_AUGMENT,
-    CHI2_2_GATE,
     classify_unpaired,
     gated_pairs,
     individual_compatibility,
     joint_nis,
     predict_landmarks,
 )
+from slam.association.settings import GatedAssociator, GateOptions
 from slam.ekf import EkfSlam
-from slam.models.observation import SensorFov
 
 
-class NearestNeighbourAssociator:
+class NearestNeighbourAssociator(GatedAssociator):
+    """Options: the shared :class:`~slam.association.settings.GateOptions` (no ``joint_p``)."""
+
     name = "nn"
+    takes_joint_p = False
 
-    def __init__(
-        self,
-        *,
-        seed: int = 0,
-        fov: SensorFov | None = None,
-        gate: float = CHI2_2_GATE,
-        augment_gate: float = CHI2_2_AUGMENT,
-        widen_sigma: float = 3.0,
-    ) -> None:
-        self.seed = seed
-        self.fov = SensorFov() if fov is None else fov
-        self.gate = gate
-        self.augment_gate = augment_gate
-        self.widen_sigma = widen_sigma
+    def __init__(self, **options: Unpack[GateOptions]) -> None:
+        super().__init__(**options)
 
     def associate(self, ekf: EkfSlam, scan: Scan) -> AssociationResult:
-        pred = predict_landmarks(ekf, self.fov, self.widen_sigma)
+        cfg = self.settings
+        pred = predict_landmarks(ekf, cfg.fov, cfg.widen_sigma)
         dist = individual_compatibility(ekf, scan, pred)
-        candidates = gated_pairs(dist, self.gate)
+        candidates = gated_pairs(dist, cfg.gate)
         used_obs: set[int] = set()
         used_col: set[int] = set()
         pairs: list[tuple[int, int]] = []
@@ -54,7 +46,7 @@ class NearestNeighbourAssociator:
             used_col.add(j)
             pairs.append((i, int(pred.slots[j])))
         pairs.sort()
-        new, discarded = classify_unpaired(dist, used_obs, self.augment_gate)
+        new, discarded = classify_unpaired(dist, used_obs, cfg.augment_gate)
         diag = ScanDiagnostics(
             method=self.name,
             n_observations=scan.size,

@@ -70,15 +70,20 @@ def _pose(pose: np.ndarray) -> np.ndarray:
     return pose
 
 
-def _points(landmarks_xy: np.ndarray) -> np.ndarray:
+def _offsets(
+    pose: np.ndarray, landmarks_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The checked pose (3,) and the world-frame offsets ``dx``, ``dy`` (n,) of the landmarks
+    (n, 2) from it."""
+    pose = _pose(pose)
     pts = np.asarray(landmarks_xy, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ModelError(f"landmarks must have shape (n, 2), got {pts.shape}")
-    return pts
+    return pose, pts[:, 0] - pose[0], pts[:, 1] - pose[1]
 
 
-class RangeBearingModel:
-    """z = [range_m, bearing_rad]: ``range = |l - p|``, ``bearing = atan2(dy, dx) - heading``."""
+class _PointLandmarkModel:
+    """``predict`` of one landmark through the model's vectorised ``predict_batch``."""
 
     def predict(
         self, pose: np.ndarray, landmark_xy: np.ndarray
@@ -89,15 +94,21 @@ class RangeBearingModel:
     def predict_batch(
         self, pose: np.ndarray, landmarks_xy: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pose = _pose(pose)
-        pts = _points(landmarks_xy)
-        dx = pts[:, 0] - pose[0]
-        dy = pts[:, 1] - pose[1]
+        raise NotImplementedError
+
+
+class RangeBearingModel(_PointLandmarkModel):
+    """z = [range_m, bearing_rad]: ``range = |l - p|``, ``bearing = atan2(dy, dx) - heading``."""
+
+    def predict_batch(
+        self, pose: np.ndarray, landmarks_xy: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pose, dx, dy = _offsets(pose, landmarks_xy)
         q = dx * dx + dy * dy
         r = np.sqrt(q)
         if np.any(r < _MIN_RANGE_M):
             raise ModelError("a landmark coincides with the sensor: bearing undefined")
-        n = pts.shape[0]
+        n = dx.shape[0]
         z = np.empty((n, 2))
         z[:, 0] = r
         z[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[2])
@@ -132,24 +143,15 @@ class RangeBearingModel:
         return np.column_stack((zz[:, 0] * np.cos(zz[:, 1]), zz[:, 0] * np.sin(zz[:, 1])))
 
 
-class CartesianPointModel:
+class CartesianPointModel(_PointLandmarkModel):
     """z = [x_m, y_m] of the landmark in the robot frame: ``z = R(heading)' (l - p)``."""
-
-    def predict(
-        self, pose: np.ndarray, landmark_xy: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        z, hp, hl = self.predict_batch(pose, np.asarray(landmark_xy, dtype=float).reshape(1, 2))
-        return z[0], hp[0], hl[0]
 
     def predict_batch(
         self, pose: np.ndarray, landmarks_xy: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pose = _pose(pose)
-        pts = _points(landmarks_xy)
+        pose, dx, dy = _offsets(pose, landmarks_xy)
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        dx = pts[:, 0] - pose[0]
-        dy = pts[:, 1] - pose[1]
-        n = pts.shape[0]
+        n = dx.shape[0]
         z = np.column_stack((c * dx + s * dy, -s * dx + c * dy))
         rt = np.array([[c, s], [-s, c]])
         h_lm = np.broadcast_to(rt, (n, 2, 2)).copy()
