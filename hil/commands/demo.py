@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(func=run)
 
 
-def _record(out: Path, seconds: float) -> Path:
+def record_devices(out: Path, seconds: float) -> Path:
     import time
 
     path = out / "devices.mcap"
@@ -49,7 +49,8 @@ def _record(out: Path, seconds: float) -> Path:
     return path
 
 
-def _replay(path: Path) -> None:
+def replay_encoders(path: Path) -> tuple[int, int, int]:
+    """Replay ``path``'s raw CAN frames through the encoder driver: (events, recorded, same)."""
     recorded = [r.decode() for r in read_messages([path], topics=["/odometry/wheels"])]
     plan = RecordPlan.from_config(load_config(DEFAULT_CONFIG))
     config = EncoderDriverConfig.from_config((plan.encoders or {}).get("driver", {}))
@@ -58,8 +59,6 @@ def _replay(path: Path) -> None:
         can.Bus(interface="mcap", channel=str(path)) as bus,
         EncoderDriver(bus, ManualClock(0), config, on_event=events.append) as driver,
     ):
-        driver.configure()
-        driver.activate()
         replay = cast(McapReplayBus, bus)  # opened by name, as any python-can interface
         while replay.frames_delivered < replay.frames_total:
             driver.poll(0.0)
@@ -68,15 +67,16 @@ def _replay(path: Path) -> None:
         1 for a, b in zip(recorded, events)
         if (a.left_ticks, a.right_ticks) == (b.left_raw, b.right_raw)
     )
-    print(f"[2/4] replayed {path} through the encoder driver: {len(events)} odometry events, "
-          f"{same} of {len(recorded)} recorded ones identical in ticks")
+    return len(events), len(recorded), same
 
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    devices = _record(out, args.record_s)
-    _replay(devices)
+    devices = record_devices(out, args.record_s)
+    n_events, n_recorded, same = replay_encoders(devices)
+    print(f"[2/4] replayed {devices} through the encoder driver: {n_events} odometry events, "
+          f"{same} of {n_recorded} recorded ones identical in ticks")
     slam_path = out / "slam_lsda.mcap"
     res = simulate_to_mcap(slam_path, method="lsda", noise="low")
     print(f"[3/4] SLAM run (lsda, low noise): {res.scans_done} scans, {res.duplicates} duplicate "
