@@ -106,7 +106,8 @@ def wheel_odometry(event: OdometryEvent, error_count: int) -> WheelOdometry:
         left_speed_mps=event.v_left_mps, right_speed_mps=event.v_right_mps, v_mps=event.v_mps,
         omega_radps=event.omega_radps, dx_m=event.dx_m, dy_m=event.dy_m,
         dtheta_rad=event.dtheta_rad, covariance=tuple(event.covariance),
-        status_flags=event.status, frame_counter=0, error_count=error_count,
+        status_flags=event.status, frame_counter=-1 if event.counter is None else event.counter,
+        error_count=error_count,
     )
 
 

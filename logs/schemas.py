@@ -81,7 +81,8 @@ class WheelOdometry:
     """Wheel encoders decoded: ticks, speeds, body twist and the pose increment since the last
     report, in the robot frame at the previous pose. ``covariance`` is the 3x3 covariance of
     (dx_m, dy_m, dtheta_rad), row-major. ``status_flags`` is the device's status word;
-    ``frame_counter`` / ``error_count`` are the driver's counters."""
+    ``frame_counter`` is the closing frame's rolling counter (-1: the frame has none);
+    ``error_count`` the driver's count of checksum failures and counter gaps so far."""
 
     stamp_ns: int
     left_ticks: int = 0
