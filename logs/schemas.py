@@ -82,7 +82,7 @@ class WheelOdometry:
     report, in the robot frame at the previous pose. ``covariance`` is the 3x3 covariance of
     (dx_m, dy_m, dtheta_rad), row-major. ``status_flags`` is the device's status word;
     ``frame_counter`` is the closing frame's rolling counter (-1: the frame has none);
-    ``error_count`` the driver's count of checksum failures and counter gaps so far."""
+    ``error_count`` the driver's count of checksum failures, decode errors and counter gaps."""
 
     stamp_ns: int
     left_ticks: int = 0
