@@ -29,6 +29,7 @@ from hil_mocks.errors import CanLogFormatError, ReplaySourceError
 from logs import Recorder, read_messages
 from logs.errors import LogError
 from logs.schemas import CanFrame
+from logs.taps import can_frame_from_message
 
 
 def _as_path(file: Any, role: str) -> Path:
@@ -81,21 +82,7 @@ class McapCanWriter(MessageWriter):
     def on_message_received(self, msg: can.Message) -> None:
         stamp_ns = can_timestamp_ns(msg)
         direction = "rx" if msg.is_rx else "tx"
-        data = bytes(msg.data or b"")
-        frame = CanFrame(
-            arbitration_id=msg.arbitration_id,
-            data=data,
-            is_extended_id=msg.is_extended_id,
-            is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame,
-            is_fd=msg.is_fd,
-            bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator,
-            dlc=msg.dlc if msg.dlc is not None else len(data),
-            channel="" if msg.channel is None else str(msg.channel),
-            direction=direction,
-            stamp_ns=stamp_ns,
-        )
+        frame = can_frame_from_message(msg, direction, None, stamp_ns)
         self._recorder.write(f"/can/{direction}", frame, log_time_ns=stamp_ns,
                              publish_time_ns=stamp_ns)
         self.frames_written += 1

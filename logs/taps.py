@@ -18,6 +18,32 @@ from logs.schemas import CanFrame, SerialChunk
 log = logging.getLogger(__name__)
 
 
+def can_frame_from_message(
+    msg: Any, direction: str, channel: Any = None, stamp_ns: int = 0
+) -> CanFrame:
+    """A ``hil.CanFrame`` from a python-can ``Message`` (or anything with its attributes).
+
+    ``channel`` defaults to ``msg.channel``; ``stamp_ns`` is the frame's own stamp, already in
+    ns (0: none). Raises :class:`~logs.errors.SchemaError` on values the schema refuses."""
+    data = bytes(msg.data or b"")
+    if channel is None:
+        channel = getattr(msg, "channel", None)
+    return CanFrame(
+        arbitration_id=int(msg.arbitration_id),
+        data=data,
+        is_extended_id=bool(msg.is_extended_id),
+        is_remote_frame=bool(msg.is_remote_frame),
+        is_error_frame=bool(msg.is_error_frame),
+        is_fd=bool(getattr(msg, "is_fd", False)),
+        bitrate_switch=bool(getattr(msg, "bitrate_switch", False)),
+        error_state_indicator=bool(getattr(msg, "error_state_indicator", False)),
+        dlc=int(msg.dlc if msg.dlc is not None else len(data)),
+        channel="" if channel is None else str(channel),
+        direction=direction,
+        stamp_ns=stamp_ns,
+    )
+
+
 class Clock(Protocol):
     def now_ns(self) -> int: ...
 
@@ -74,23 +100,7 @@ class RecorderTap:
         ``can_timestamp_ns``, the one place float seconds become ns); 0 means none."""
         host_ns = self.clock.now_ns()
         try:
-            data = bytes(msg.data or b"")
-            if channel is None:
-                channel = getattr(msg, "channel", None)
-            frame = CanFrame(
-                arbitration_id=int(msg.arbitration_id),
-                data=data,
-                is_extended_id=bool(msg.is_extended_id),
-                is_remote_frame=bool(msg.is_remote_frame),
-                is_error_frame=bool(msg.is_error_frame),
-                is_fd=bool(getattr(msg, "is_fd", False)),
-                bitrate_switch=bool(getattr(msg, "bitrate_switch", False)),
-                error_state_indicator=bool(getattr(msg, "error_state_indicator", False)),
-                dlc=int(msg.dlc if msg.dlc is not None else len(data)),
-                channel="" if channel is None else str(channel),
-                direction=direction,
-                stamp_ns=stamp_ns,
-            )
+            frame = can_frame_from_message(msg, direction, channel, stamp_ns)
             self.recorder.write(
                 f"/can/{direction}",
                 frame,
