@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hil.commands.demo", "run the main job on built-in data"),
     "simulate": ("hil.commands.simulate",
                  "the field simulator: a world's robot to a sensor-level MCAP log"),
+    "replay": ("hil.commands.replay", "EKF-SLAM over the odometry and landmark topics of a log"),
     "log": ("hil.commands.log", "inspect, print and repair MCAP logs"),
     "can": ("hil.commands.can", "decode and convert CAN logs (python-can formats, .mcap)"),
     "record": ("hil.commands.record", "record the drivers live to MCAP (simulators by default)"),
@@ -42,6 +43,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ptz": ("hil.commands.ptz", "move, drive, stop, home, query or preset a PTZ head"),
     "camera": ("hil.commands.camera", "grab camera frames to MCAP"),
     "mock": ("hil.commands.mock", "run a device simulator on a pty (or UDP) until Ctrl-C"),
+    "import": ("hil.commands.import_", "import a dataset recorded by others into an MCAP log"),
+    "batch": ("hil.commands.batch", "run one task per log over many logs, on Dask"),
 }
 COMMAND_MODULES = tuple(module for module, _ in COMMANDS.values())
 
