@@ -44,8 +44,8 @@ from enum import IntEnum, StrEnum
 from typing import ClassVar, Self
 
 from drivers.errors import ChecksumError
+from drivers.framing import Cut, StreamFramer
 from drivers.ptz.errors import FrameError
-from drivers.rangefinder.framer import FramedPacket
 
 SYNC = 0xFF
 FRAME_LEN = 7
@@ -408,7 +408,7 @@ def decode_pelco(frame: bytes | bytearray | memoryview) -> PelcoMessage:
     return _specific(address, c1, c2, d1, d2) or PelcoRaw(address, c1, c2, d1, d2)
 
 
-class PelcoFramer:
+class PelcoFramer(StreamFramer):
     """Cuts a byte stream into 7-byte frames: FF, then six bytes whose last is the checksum.
 
     Resynchronisation: bytes before an FF are junk; an FF whose would-be frame has a bad
@@ -420,40 +420,17 @@ class PelcoFramer:
 
     frame_len: ClassVar[int] = FRAME_LEN
 
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self.junk_bytes = 0
-        self.frames = 0
-        self.resyncs = 0
-
     @property
-    def pending(self) -> bytes:
-        return bytes(self._buf)
+    def resyncs(self) -> int:
+        """FF bytes whose would-be frame had a bad checksum."""
+        return self._abandoned
 
-    def reset(self) -> None:
-        """Drop a partial frame (counted as junk), e.g. after the port was reopened."""
-        self.junk_bytes += len(self._buf)
-        self._buf.clear()
-
-    def feed(self, chunk: bytes, host_ns: int) -> list[FramedPacket]:
-        out: list[FramedPacket] = []
-        buf = self._buf
-        buf += chunk
-        while buf:
-            start = buf.find(SYNC)
-            if start != 0:
-                cut = len(buf) if start < 0 else start
-                self.junk_bytes += cut
-                del buf[:cut]
-                continue
-            if len(buf) < FRAME_LEN:
-                break
-            if pelco_checksum(*buf[1:6]) == buf[6]:
-                out.append(FramedPacket(bytes(buf[:FRAME_LEN]), host_ns))
-                self.frames += 1
-                del buf[:FRAME_LEN]
-            else:
-                self.junk_bytes += 1
-                self.resyncs += 1
-                del buf[:1]
-        return out
+    def _cut(self, buf: bytearray) -> tuple[Cut, int]:
+        start = buf.find(SYNC)
+        if start != 0:
+            return Cut.JUNK, len(buf) if start < 0 else start
+        if len(buf) < FRAME_LEN:
+            return Cut.WAIT, 0
+        if pelco_checksum(*buf[1:6]) == buf[6]:
+            return Cut.FRAME, FRAME_LEN
+        return Cut.ABANDON, 1

@@ -50,8 +50,8 @@ from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from typing import ClassVar, Literal, Self
 
+from drivers.framing import Cut, StreamFramer
 from drivers.ptz.errors import FrameError, UnknownMessageError
-from drivers.rangefinder.framer import FramedPacket
 
 TERMINATOR = 0xFF
 BROADCAST = 8  #: address 8 = header 88
@@ -663,7 +663,7 @@ def decode_reply(frame: bytes | bytearray | memoryview) -> ViscaReply:
 
 
 # ------------------------------------------------------------------------------ framer
-class ViscaFramer:
+class ViscaFramer(StreamFramer):
     """Cuts a byte stream into VISCA messages: a header byte 80..FE up to the next FF.
 
     Rules: bytes before a header byte are junk (a stray FF too); a header byte seen again
@@ -677,47 +677,27 @@ class ViscaFramer:
     def __init__(self, max_len: int = MAX_MESSAGE_LEN) -> None:
         if max_len < 3:
             raise ValueError(f"max_len must be >= 3, got {max_len}")
+        super().__init__()
         self.max_len = max_len
-        self._buf = bytearray()
-        self.junk_bytes = 0
-        self.frames = 0
-        self.overruns = 0
 
     @property
-    def pending(self) -> bytes:
-        return bytes(self._buf)
+    def overruns(self) -> int:
+        """Partial messages abandoned (a new header before the terminator, or too long)."""
+        return self._abandoned
 
-    def reset(self) -> None:
-        self.junk_bytes += len(self._buf)
-        self._buf.clear()
-
-    def feed(self, chunk: bytes, host_ns: int) -> list[FramedPacket]:
-        out: list[FramedPacket] = []
-        buf = self._buf
-        buf += chunk
-        while buf:
-            if not 0x80 <= buf[0] < TERMINATOR:
-                cut = next((i for i, b in enumerate(buf) if 0x80 <= b < TERMINATOR), len(buf))
-                self.junk_bytes += cut
-                del buf[:cut]
-                continue
-            limit = min(len(buf), self.max_len)
-            high = next((i for i in range(1, limit) if buf[i] >= 0x80), -1)
-            if high > 0 and buf[high] == TERMINATOR:
-                out.append(FramedPacket(bytes(buf[: high + 1]), host_ns))
-                self.frames += 1
-                del buf[: high + 1]
-            elif high > 0:  # a new header before the terminator
-                self.junk_bytes += high
-                self.overruns += 1
-                del buf[:high]
-            elif len(buf) >= self.max_len:  # too long: nothing in it can start a message
-                self.junk_bytes += limit
-                self.overruns += 1
-                del buf[:limit]
-            else:
-                break
-        return out
+    def _cut(self, buf: bytearray) -> tuple[Cut, int]:
+        if not 0x80 <= buf[0] < TERMINATOR:
+            return Cut.JUNK, next((i for i, b in enumerate(buf) if 0x80 <= b < TERMINATOR),
+                                  len(buf))
+        limit = min(len(buf), self.max_len)
+        high = next((i for i in range(1, limit) if buf[i] >= 0x80), -1)
+        if high > 0 and buf[high] == TERMINATOR:
+            return Cut.FRAME, high + 1
+        if high > 0:  # a new header before the terminator
+            return Cut.ABANDON, high
+        if len(buf) >= self.max_len:  # too long: nothing in it can start a message
+            return Cut.ABANDON, limit
+        return Cut.WAIT, 0
 
 
 __all__ = [
