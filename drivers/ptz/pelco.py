@@ -135,8 +135,21 @@ def _bits(direction: int, plus: int, minus: int) -> int:
     return plus if direction > 0 else minus if direction < 0 else 0
 
 
+class _Frame:
+    """What every Pelco-D message shares: its frame from the address and four fields."""
+
+    __slots__ = ()
+    address: int
+
+    def fields(self) -> tuple[int, int, int, int]:  # pragma: no cover - every message has it
+        raise NotImplementedError
+
+    def encode(self) -> bytes:
+        return _frame(self.address, *self.fields())
+
+
 @dataclass(frozen=True, slots=True)
-class PelcoDrive:
+class PelcoDrive(_Frame):
     """A standard command: drive pan/tilt/zoom/focus/iris; all zero is stop.
 
     ``camera`` / ``auto_scan``: None leaves the bit clear; True sets it with sense (on / auto),
@@ -191,12 +204,9 @@ class PelcoDrive:
         )
         return cmd1, cmd2, self.pan_speed, self.tilt_speed
 
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
-
 
 @dataclass(frozen=True, slots=True)
-class PelcoPreset:
+class PelcoPreset(_Frame):
     """Set, clear or go to a preset (extended 03 / 05 / 07, data2 = preset number)."""
 
     address: int
@@ -211,9 +221,6 @@ class PelcoPreset:
     def fields(self) -> tuple[int, int, int, int]:
         return 0, _PRESET_OPCODE[self.action], 0, self.preset
 
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
-
 
 def _check_value(value: int) -> None:
     if not (isinstance(value, int) and 0 <= value <= 0xFFFF):
@@ -221,7 +228,7 @@ def _check_value(value: int) -> None:
 
 
 @dataclass(frozen=True, slots=True)
-class PelcoSetPosition:
+class PelcoSetPosition(_Frame):
     """Absolute positioning: 4B pan, 4D tilt, 4F zoom; ``value`` in protocol units."""
 
     address: int
@@ -236,12 +243,9 @@ class PelcoSetPosition:
     def fields(self) -> tuple[int, int, int, int]:
         return 0, _SET_OPCODE[self.axis], self.value >> 8, self.value & 0xFF
 
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
-
 
 @dataclass(frozen=True, slots=True)
-class PelcoQuery:
+class PelcoQuery(_Frame):
     """Position query: 51 pan, 53 tilt, 55 zoom (data bytes zero)."""
 
     address: int
@@ -254,12 +258,9 @@ class PelcoQuery:
     def fields(self) -> tuple[int, int, int, int]:
         return 0, _QUERY_OPCODE[self.axis], 0, 0
 
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
-
 
 @dataclass(frozen=True, slots=True)
-class PelcoPositionResponse:
+class PelcoPositionResponse(_Frame):
     """Answer to a position query: 59 pan, 5B tilt, 5D zoom; ``value`` in protocol units."""
 
     address: int
@@ -274,12 +275,9 @@ class PelcoPositionResponse:
     def fields(self) -> tuple[int, int, int, int]:
         return 0, _RESPONSE_OPCODE[self.axis], self.value >> 8, self.value & 0xFF
 
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
-
 
 @dataclass(frozen=True, slots=True)
-class PelcoExtended:
+class PelcoExtended(_Frame):
     """Any other extended command (cmd1 = 0, odd opcode), e.g. write character, zoom speed."""
 
     address: int
@@ -298,12 +296,9 @@ class PelcoExtended:
     def fields(self) -> tuple[int, int, int, int]:
         return 0, self.opcode, self.data1, self.data2
 
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
-
 
 @dataclass(frozen=True, slots=True)
-class PelcoRaw:
+class PelcoRaw(_Frame):
     """A frame with a good checksum that is none of the typed messages (kept, not dropped)."""
 
     address: int
@@ -320,9 +315,6 @@ class PelcoRaw:
 
     def fields(self) -> tuple[int, int, int, int]:
         return self.cmd1, self.cmd2, self.data1, self.data2
-
-    def encode(self) -> bytes:
-        return _frame(self.address, *self.fields())
 
 
 PelcoMessage = (

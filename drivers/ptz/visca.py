@@ -125,8 +125,28 @@ def _message(address: int, body: bytes) -> bytes:
 
 
 # ---------------------------------------------------------------------------- commands
+class _Command:
+    """What every VISCA command shares: the address check and the framing of its body."""
+
+    __slots__ = ()
+    address: int
+
+    def __post_init__(self) -> None:
+        _check_address(self.address)
+        self._check()
+
+    def _check(self) -> None:
+        """The command's own argument checks (after the address's)."""
+
+    def body(self) -> bytes:  # pragma: no cover - every command defines it
+        raise NotImplementedError
+
+    def encode(self) -> bytes:
+        return _message(self.address, self.body())
+
+
 @dataclass(frozen=True, slots=True)
-class PanTiltDrive:
+class PanTiltDrive(_Command):
     """Drive at speed (pan +1 right, tilt +1 up; 0 stops that axis). Speeds 1..24/1..23 on
     Sony heads; the codec takes any 00..7F (the profile limits them)."""
 
@@ -137,8 +157,7 @@ class PanTiltDrive:
     address: int = 1
     reply: ClassVar[ReplyKind] = "ack"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
+    def _check(self) -> None:
         _check_direction("pan", self.pan)
         _check_direction("tilt", self.tilt)
         _check_range("pan_speed", self.pan_speed, 0, 0x7F)
@@ -153,12 +172,9 @@ class PanTiltDrive:
         yy = {1: 1, -1: 2, 0: 3}[self.tilt]
         return bytes((0x01, 0x06, 0x01, self.pan_speed, self.tilt_speed, xx, yy))
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
-class PanTiltAbsolute:
+class PanTiltAbsolute(_Command):
     """Move to ``pan_position``/``tilt_position`` (signed protocol units) at the speeds."""
 
     pan_position: int
@@ -170,8 +186,7 @@ class PanTiltAbsolute:
     reply: ClassVar[ReplyKind] = "ack"
     opcode: ClassVar[int] = 0x02
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
+    def _check(self) -> None:
         _check_range("pan_speed", self.pan_speed, 0, 0x7F)
         _check_range("tilt_speed", self.tilt_speed, 0, 0x7F)
         if self.pan_nibbles not in (4, 5):
@@ -186,9 +201,6 @@ class PanTiltAbsolute:
             + _nibbles(self.tilt_position, 4, signed=True)
         )
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
 class PanTiltRelative(PanTiltAbsolute):
@@ -198,39 +210,27 @@ class PanTiltRelative(PanTiltAbsolute):
 
 
 @dataclass(frozen=True, slots=True)
-class PanTiltHome:
+class PanTiltHome(_Command):
     address: int = 1
     reply: ClassVar[ReplyKind] = "ack"
-
-    def __post_init__(self) -> None:
-        _check_address(self.address)
 
     def body(self) -> bytes:
         return b"\x01\x06\x04"
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
-class PanTiltReset:
+class PanTiltReset(_Command):
     """Re-initialise the pan/tilt mechanism (the head sweeps to its limits and back)."""
 
     address: int = 1
     reply: ClassVar[ReplyKind] = "ack"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
-
     def body(self) -> bytes:
         return b"\x01\x06\x05"
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
-class ZoomDrive:
+class ZoomDrive(_Command):
     """Zoom +1 tele, -1 wide, 0 stop; ``speed`` None = standard speed, else 0..7."""
 
     direction: int = 0
@@ -238,8 +238,7 @@ class ZoomDrive:
     address: int = 1
     reply: ClassVar[ReplyKind] = "ack"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
+    def _check(self) -> None:
         _check_direction("direction", self.direction)
         if self.speed is not None:
             _check_range("speed", self.speed, 0, 7)
@@ -255,31 +254,24 @@ class ZoomDrive:
             code = (0x20 if self.direction > 0 else 0x30) | self.speed
         return bytes((0x01, 0x04, 0x07, code))
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
-class ZoomDirect:
+class ZoomDirect(_Command):
     """Zoom to ``position`` (unsigned protocol units, 0 = wide end)."""
 
     position: int
     address: int = 1
     reply: ClassVar[ReplyKind] = "ack"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
+    def _check(self) -> None:
         _check_range("position", self.position, 0, 0xFFFF)
 
     def body(self) -> bytes:
         return b"\x01\x04\x47" + _nibbles(self.position, 4, signed=False)
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
-class Preset:
+class Preset(_Command):
     """Memory reset / set / recall of preset ``number`` (0..127)."""
 
     action: PresetAction
@@ -287,16 +279,12 @@ class Preset:
     address: int = 1
     reply: ClassVar[ReplyKind] = "ack"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
+    def _check(self) -> None:
         object.__setattr__(self, "action", PresetAction(self.action))
         _check_range("number", self.number, 0, 0x7F)
 
     def body(self) -> bytes:
         return bytes((0x01, 0x04, 0x3F, _PRESET_CODE[self.action], self.number))
-
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
 
 
 @dataclass(frozen=True, slots=True)
@@ -334,18 +322,12 @@ class RawAnswer:
 
 
 @dataclass(frozen=True, slots=True)
-class PanTiltPositionInquiry:
+class PanTiltPositionInquiry(_Command):
     address: int = 1
     reply: ClassVar[ReplyKind] = "answer"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
-
     def body(self) -> bytes:
         return b"\x09\x06\x12"
-
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
 
     @staticmethod
     def parse_answer(payload: bytes) -> PanTiltPosition:
@@ -361,18 +343,12 @@ class PanTiltPositionInquiry:
 
 
 @dataclass(frozen=True, slots=True)
-class ZoomPositionInquiry:
+class ZoomPositionInquiry(_Command):
     address: int = 1
     reply: ClassVar[ReplyKind] = "answer"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
-
     def body(self) -> bytes:
         return b"\x09\x04\x47"
-
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
 
     @staticmethod
     def parse_answer(payload: bytes) -> ZoomPosition:
@@ -383,39 +359,29 @@ class ZoomPositionInquiry:
 
 
 @dataclass(frozen=True, slots=True)
-class IfClear:
+class IfClear(_Command):
     """Clear the camera's command buffers (answered by ``z0 50 FF``, no ACK)."""
 
     address: int = 1
     reply: ClassVar[ReplyKind] = "direct"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
-
     def body(self) -> bytes:
         return b"\x01\x00\x01"
 
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
-
 
 @dataclass(frozen=True, slots=True)
-class CommandCancel:
+class CommandCancel(_Command):
     """Cancel the command in ``socket`` (answered by ``z0 6y 04 FF`` or ``z0 6y 05 FF``)."""
 
     socket: int
     address: int = 1
     reply: ClassVar[ReplyKind] = "cancel"
 
-    def __post_init__(self) -> None:
-        _check_address(self.address)
+    def _check(self) -> None:
         _check_range("socket", self.socket, 0, 0x0F)
 
     def body(self) -> bytes:
         return bytes((0x20 | self.socket,))
-
-    def encode(self) -> bytes:
-        return _message(self.address, self.body())
 
 
 @dataclass(frozen=True, slots=True)
