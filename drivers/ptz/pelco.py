@@ -228,12 +228,13 @@ def _check_value(value: int) -> None:
 
 
 @dataclass(frozen=True, slots=True)
-class PelcoSetPosition(_Frame):
-    """Absolute positioning: 4B pan, 4D tilt, 4F zoom; ``value`` in protocol units."""
+class _AxisValue(_Frame):
+    """An extended message carrying one axis's position ``value`` in protocol units."""
 
     address: int
     axis: PelcoAxis
     value: int
+    opcodes: ClassVar[dict[PelcoAxis, int]] = {}
 
     def __post_init__(self) -> None:
         _check_byte("address", self.address)
@@ -241,7 +242,14 @@ class PelcoSetPosition(_Frame):
         object.__setattr__(self, "axis", PelcoAxis(self.axis))
 
     def fields(self) -> tuple[int, int, int, int]:
-        return 0, _SET_OPCODE[self.axis], self.value >> 8, self.value & 0xFF
+        return 0, self.opcodes[self.axis], self.value >> 8, self.value & 0xFF
+
+
+@dataclass(frozen=True, slots=True)
+class PelcoSetPosition(_AxisValue):
+    """Absolute positioning: 4B pan, 4D tilt, 4F zoom; ``value`` in protocol units."""
+
+    opcodes: ClassVar[dict[PelcoAxis, int]] = _SET_OPCODE
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,20 +268,10 @@ class PelcoQuery(_Frame):
 
 
 @dataclass(frozen=True, slots=True)
-class PelcoPositionResponse(_Frame):
+class PelcoPositionResponse(_AxisValue):
     """Answer to a position query: 59 pan, 5B tilt, 5D zoom; ``value`` in protocol units."""
 
-    address: int
-    axis: PelcoAxis
-    value: int
-
-    def __post_init__(self) -> None:
-        _check_byte("address", self.address)
-        _check_value(self.value)
-        object.__setattr__(self, "axis", PelcoAxis(self.axis))
-
-    def fields(self) -> tuple[int, int, int, int]:
-        return 0, _RESPONSE_OPCODE[self.axis], self.value >> 8, self.value & 0xFF
+    opcodes: ClassVar[dict[PelcoAxis, int]] = _RESPONSE_OPCODE
 
 
 @dataclass(frozen=True, slots=True)

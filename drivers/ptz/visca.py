@@ -528,29 +528,29 @@ def _reply(sender: int, body: bytes) -> bytes:
 
 
 @dataclass(frozen=True, slots=True)
-class ViscaAck:
+class _SocketReply:
+    """An ACK or a completion: the reply kind's high nibble and the command's socket."""
+
     socket: int
     sender: int = 1
+    kind: ClassVar[int] = 0x40
 
     def __post_init__(self) -> None:
         _check_sender(self.sender)
         _check_range("socket", self.socket, 0, 0x0F)
 
     def encode(self) -> bytes:
-        return _reply(self.sender, bytes((0x40 | self.socket,)))
+        return _reply(self.sender, bytes((self.kind | self.socket,)))
 
 
 @dataclass(frozen=True, slots=True)
-class ViscaCompletion:
-    socket: int
-    sender: int = 1
+class ViscaAck(_SocketReply):
+    kind: ClassVar[int] = 0x40
 
-    def __post_init__(self) -> None:
-        _check_sender(self.sender)
-        _check_range("socket", self.socket, 0, 0x0F)
 
-    def encode(self) -> bytes:
-        return _reply(self.sender, bytes((0x50 | self.socket,)))
+@dataclass(frozen=True, slots=True)
+class ViscaCompletion(_SocketReply):
+    kind: ClassVar[int] = 0x50
 
 
 @dataclass(frozen=True, slots=True)
