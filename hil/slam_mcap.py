@@ -4,13 +4,22 @@ Per scan: ``/slam/pose`` and ``/groundtruth/pose`` (``foxglove.PoseInFrame``),
 ``/slam/pose_covariance``, ``/slam/map`` (``foxglove.SceneUpdate``: each landmark a flat
 sphere sized and turned as its 2-sigma covariance ellipse, and the estimated path),
 ``/groundtruth/landmarks`` (once), ``/perception/landmarks``, ``/slam/associations`` and
-``/tf`` (map -> base_link). Times are the scan times in integer ns from the run's start stamp.
-Only the run's data goes in (no measured timings), so the same run gives the same file.
+``/tf`` (map -> base_link). With ``points=True`` also ``/slam/landmark_points``
+(``foxglove.PointCloud``: the landmark means x, y, z float32 + id uint32, which Rerun converts
+to Points3D) and ``/slam/path`` (``foxglove.PosesInFrame``: Rerun's InstancePoses3D) each time
+the map is written; ``map_period_ns`` > 0 writes the map, points and path at most once per that
+much stamp time (and always when :meth:`SlamRunWriter.write_scan` is told ``final=True``), as
+the full path in every scan grows quadratically (``path_min_step_m`` thins the path too).
+:meth:`SlamRunWriter.write_detections` draws a frame's detections and their association
+(``/slam/detections``, ``foxglove.ImageAnnotations``).
+Times are the scan times in integer ns from the run's start stamp. Only the run's data goes in
+(no measured timings), so the same run gives the same file.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -18,14 +27,22 @@ import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
@@ -41,6 +58,14 @@ from logs.schemas import (
 MAP_FRAME = "map"
 ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
 TRUTH_COLOR = Color(r=0.2, g=0.8, b=0.2, a=0.9)
+#: a detection drawn over its frame: paired with a map landmark, made a new one, discarded,
+#: left out (moving)
+DETECTION_COLORS = {
+    "paired": Color(r=0.1, g=0.9, b=0.2, a=1.0),
+    "new": Color(r=0.2, g=0.6, b=1.0, a=1.0),
+    "discarded": Color(r=1.0, g=0.2, b=0.2, a=1.0),
+    "left out": Color(r=0.6, g=0.6, b=0.6, a=1.0),
+}
 
 
 def _stamp(t_ns: int) -> Timestamp:
@@ -70,13 +95,50 @@ def ellipse_sphere(
     )
 
 
+def ellipse_spheres(xy: np.ndarray, covs: np.ndarray, color: Color,
+                    n_sigma: float = 2.0) -> list[SpherePrimitive]:
+    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2), with one
+    batched eigen-decomposition (the same numbers)."""
+    if len(xy) == 0:
+        return []
+    covs = np.asarray(covs, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    out = []
+    for j in range(len(xy)):
+        angle = math.atan2(vecs[j, 1, 1], vecs[j, 0, 1])
+        major, minor = 2 * n_sigma * math.sqrt(vals[j, 1]), 2 * n_sigma * math.sqrt(vals[j, 0])
+        out.append(SpherePrimitive(pose=_pose(float(xy[j, 0]), float(xy[j, 1]), angle),
+                                   size=Vector3(x=major, y=minor, z=0.05), color=color))
+    return out
+
+
+def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0.0) -> PointCloud:
+    """Landmark means as a ``foxglove.PointCloud`` (x, y, z float32 and id uint32, stride 16)."""
+    data = b"".join(struct.pack("<fffI", float(x), float(y), z_m, int(i) & 0xFFFFFFFF)
+                    for (x, y), i in zip(np.asarray(xy).reshape(-1, 2), ids))
+    fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
+              for i, n in enumerate("xyz")]
+    fields.append(PackedElementField(name="id", offset=12, type=PackedElementField.UINT32))
+    cloud = PointCloud(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, point_stride=16,
+                       fields=fields, data=data)
+    cloud.pose.orientation.w = 1.0
+    return cloud
+
+
 @dataclass
 class SlamRunWriter:
-    """Writes one run, scan by scan, into an open :class:`logs.Recorder`."""
+    """Writes one run, scan by scan, into an open :class:`logs.Recorder` (module docstring)."""
 
     recorder: Recorder
     method: str
     path_xy: list[tuple[float, float]] = field(default_factory=list)
+    points: bool = False
+    map_period_ns: int = 0
+    path_theta: list[float] = field(default_factory=list)
+    #: a pose joins the path when it is this far from the last one kept (0: every pose)
+    path_min_step_m: float = 0.0
+    _map_ns: int | None = None
 
     def write_truth_map(self, t_ns: int, landmarks_xy: np.ndarray) -> None:
         spheres = [
@@ -106,6 +168,8 @@ class SlamRunWriter:
         discarded: list[int],
         joint_nis: float,
         fallbacks: Sequence[object],
+        landmark_ids: Sequence[int] | None = None,
+        final: bool = False,
     ) -> None:
         rec = self.recorder
         x, y, th = (float(v) for v in est_pose)
@@ -124,15 +188,74 @@ class SlamRunWriter:
                             child_frame_id="base_link", translation=Vector3(x=x, y=y, z=0.0),
                             rotation=_yaw(th))
         rec.write("/tf", FrameTransforms(transforms=[tf]), log_time_ns=t_ns)
-        self.path_xy.append((x, y))
-        spheres = [ellipse_sphere(landmarks_xy[j], landmark_covs[j], ESTIMATE_COLOR)
-                   for j in range(landmarks_xy.shape[0])]
+        if not self.path_xy or self.path_min_step_m <= 0.0 or math.hypot(
+                x - self.path_xy[-1][0], y - self.path_xy[-1][1]) >= self.path_min_step_m:
+            self.path_xy.append((x, y))
+            self.path_theta.append(th)
+        if final or self.map_period_ns <= 0 or self._map_ns is None or (
+                t_ns - self._map_ns >= self.map_period_ns):
+            self._map_ns = t_ns
+            self.write_map(t_ns, landmarks_xy, landmark_covs, landmark_ids)
+        self._write_observations(t_ns, z, noise_cov, true_ids, pairs, new, discarded, joint_nis,
+                                 fallbacks)
+
+    def write_map(self, t_ns: int, landmarks_xy: np.ndarray, landmark_covs: np.ndarray,
+                  landmark_ids: Sequence[int] | None = None) -> None:
+        """``/slam/map`` (ellipses and the path so far) and, with ``points``,
+        ``/slam/landmark_points`` and ``/slam/path``."""
+        rec = self.recorder
+        spheres = ellipse_spheres(np.asarray(landmarks_xy).reshape(-1, 2), landmark_covs,
+                                  ESTIMATE_COLOR)
         path = LinePrimitive(type=LinePrimitive.Type.LINE_STRIP, thickness=0.2,
                              scale_invariant=False, color=ESTIMATE_COLOR,
                              points=[Point3(x=px, y=py, z=0.0) for px, py in self.path_xy])
         entity = SceneEntity(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, id="estimate",
                              spheres=spheres, lines=[path])
         rec.write("/slam/map", SceneUpdate(entities=[entity]), log_time_ns=t_ns)
+        if not self.points:
+            return
+        ids = list(landmark_ids) if landmark_ids is not None else list(range(len(spheres)))
+        rec.write("/slam/landmark_points", landmark_cloud(t_ns, landmarks_xy, ids),
+                  log_time_ns=t_ns)
+        poses = PosesInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
+                             poses=[_pose(px, py, pt) for (px, py), pt in
+                                    zip(self.path_xy, self.path_theta)])
+        rec.write("/slam/path", poses, log_time_ns=t_ns)
+
+    def write_detections(self, t_ns: int, pixels: Sequence[np.ndarray],
+                         outcome: Sequence[tuple[str, int | None]],
+                         true_ids: Sequence[int] | None = None) -> None:
+        """``/slam/detections`` for one frame at ``t_ns`` (its image's timestamp): each
+        observation's outline ``pixels[i]`` (k, 2) coloured by ``outcome[i]`` = (``"paired"``
+        | ``"new"`` | ``"discarded"`` | ``"left out"``, the landmark id or None), with a label
+        (``L<id>``, and the true id when known)."""
+        ts = _stamp(t_ns)
+        points, texts = [], []
+        for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
+            colour = DETECTION_COLORS[what]
+            pts = [Point2(x=float(u), y=float(v)) for u, v in np.asarray(px).reshape(-1, 2)]
+            meta = [KeyValuePair(key="observation", value=str(i)),
+                    KeyValuePair(key="decision", value=what),
+                    KeyValuePair(key="landmark_id", value="" if lid is None else str(lid))]
+            label = {"paired": f"L{lid}", "new": f"new L{lid}", "discarded": "discarded",
+                     "left out": "moving"}[what]
+            if true_ids is not None:
+                meta.append(KeyValuePair(key="true_id", value=str(true_ids[i])))
+                label += f" (true {true_ids[i]})"
+            points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
+                                           points=pts, outline_color=colour, thickness=3.0,
+                                           metadata=meta))
+            if pts:
+                texts.append(TextAnnotation(timestamp=ts, position=pts[0], text=label,
+                                            font_size=14.0, text_color=colour))
+        self.recorder.write("/slam/detections", ImageAnnotations(points=points, texts=texts),
+                            log_time_ns=t_ns)
+
+    def _write_observations(self, t_ns: int, z: np.ndarray, noise_cov: np.ndarray,
+                            true_ids: tuple[int, ...] | None, pairs: list[tuple[int, int]],
+                            new: list[int], discarded: list[int], joint_nis: float,
+                            fallbacks: Sequence[object]) -> None:
+        rec = self.recorder
         covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
         observations = tuple(
             LandmarkObservation(

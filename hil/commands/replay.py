@@ -1,37 +1,45 @@
 """``hil replay LOG.mcap``: EKF-SLAM over the odometry and landmark observations of a log.
 
-The log must already hold the decoded topics of the SLAM stream (:mod:`hil.stream`: an
-imported dataset, or a log whose perception already ran); a log with raw device topics only is
-refused with one line naming the missing topics (exit 2). The output MCAP (``-o``) holds the
-estimated pose and its covariance, the map, every association decision, ``/tf`` and the
-observations, written in the recorder's offline mode: the same log and options give the same
-bytes. ``--report DIR`` writes ``report.md`` and ``results.json`` (the run's scores:
-association confusion with true ids, NEES and ATE with a true trajectory, NIS always). Every
-output follows :mod:`hil.outputs` (refused if it exists unless ``--force``; written under a
-temporary name and renamed at the end).
+A log that holds the decoded topics of the SLAM stream (:mod:`hil.stream`: an imported
+dataset, a log ``hil perceive`` wrote) is read as it is. A field log (raw CAN frames, PTZ
+serial bytes, JPEG frames: ``hil simulate``, ``hil record``) goes through the replay stages
+first (:class:`hil.pipeline.stages.FieldReplay`: the unchanged drivers on the MCAP replay
+backends, then perception), in memory, message by message, into the SLAM stage
+(:class:`hil.pipeline.slam_stage.SlamStage`). A log with neither is refused with one line
+naming what is missing (exit 2). The output MCAP (``-o``) holds the estimated pose and its
+covariance, the path, the map (ellipses and points), every association decision, ``/tf``, the
+observations, the camera frames with the detections drawn and ``/diagnostics`` (the stages'
+fault counts, the stream's), written in the recorder's offline mode: the same log and options
+give the same bytes. ``--report DIR`` writes the report (:mod:`hil.replay_report`: markdown,
+PNGs and ``results.json``). Every output follows :mod:`hil.outputs` (refused if it exists
+unless ``--force``; written under a temporary name and renamed at the end).
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
 import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hil.argtypes import finite_float
 from hil.config import ConfigFileError
 from hil.outputs import StagedFiles, add_force_argument, check_output, check_output_dir
+from slam.errors import SlamError
 
 if TYPE_CHECKING:
     from slam.evaluation.scoring import RunScore
-    from slam.runner import RunLog, Step
+    from slam.runner import RunLog
 
 METHODS = ("lsda", "jcbb", "nn", "known")
-REPORT_NAMES = ("report.md", "results.json")
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -92,10 +100,60 @@ class Pacer:
             self._sleep((due - now) / 1e9)
 
 
-def _paced(steps: Iterable[Step], pacer: Pacer) -> Iterator[Step]:
-    for s in steps:
-        pacer.wait(s.stamp_ns)
-        yield s
+#: the replay's stages and what they sum (FieldReplay's stage times, SlamStage's)
+STAGE_GROUPS = {
+    "decode": ("odometry", "ptz", "camera_read", "jpeg_decode", "read"),
+    "perception": ("markers", "blobs", "robot_frame"),
+    "association": ("association",),
+    "ekf": ("ekf",),
+    "write": ("write", "convert", "camera_copy"),
+}
+
+
+def replay_plan(log: Path) -> tuple[dict[str, int], bool]:
+    """The log's topics and whether the replay stages must run: False when it holds the
+    decoded topics (odometry and landmark observations), True when it holds a raw source of
+    each it lacks (``/can/rx`` for odometry, ``/camera/image`` for landmarks).
+    :class:`hil.stream.StreamTopicsError` (one line) when neither."""
+    from hil.pipeline.stages import IMAGE_TOPIC, RAW_CAN
+    from hil.stream import LANDMARKS_TOPIC, ODOMETRY_TOPIC, StreamTopicsError, log_topics
+
+    topics = log_topics(log)
+    if ODOMETRY_TOPIC in topics and LANDMARKS_TOPIC in topics:
+        return topics, False
+    missing = [f"{decoded} (or {raw} to {verb})" for decoded, raw, verb in
+               ((ODOMETRY_TOPIC, RAW_CAN, "decode"), (LANDMARKS_TOPIC, IMAGE_TOPIC, "perceive"))
+               if decoded not in topics and raw not in topics]
+    if missing:
+        have = ", ".join(sorted(topics)) or "none"
+        raise StreamTopicsError(f"{log}: no {' and no '.join(missing)} topic; the SLAM stream "
+                                f"needs both (topics: {have})")
+    return topics, True
+
+
+def _decoded_records(log: Path, topics: list[str]) -> Iterator[Any]:
+    """A decoded log's records as :class:`Decoded` (a record that does not decode: its bytes)."""
+    from hil.pipeline.stages import Decoded
+    from logs import RawFallback, read_messages
+
+    fallback = RawFallback()
+    with read_messages(log, topics=topics) as stream:
+        for rec in stream:
+            yield Decoded(rec.topic, rec.decode(fallback=fallback), rec.log_time_ns,
+                          rec.publish_time_ns)
+
+
+def _timed(source: Iterator[Any], times: dict[str, float], cpu: dict[str, float],
+           key: str) -> Iterator[Any]:
+    """``source``'s items, the time spent producing them added under ``key``."""
+    while True:
+        w0, c0 = time.perf_counter(), time.thread_time()
+        item = next(source, None)
+        times[key] += time.perf_counter() - w0
+        cpu[key] += time.thread_time() - c0
+        if item is None:
+            return
+        yield item
 
 
 def replay(
@@ -103,112 +161,187 @@ def replay(
     out: Path,
     *,
     da: str = "lsda",
+    progress: Callable[[], None] | None = None,
+    **kw: Any,
+) -> dict[str, Any]:
+    """Run SLAM over ``log`` and write ``out`` (replacing it: the command applies
+    :mod:`hil.outputs`): :func:`replay_runs` with one run. Returns its results
+    (``results.json``'s content) and, under the keys ``"_log"``, ``"_score"``, ``"_truth"``,
+    ``"_true_landmarks"`` and ``"_measured"``, the run's :class:`RunLog`, :class:`RunScore`,
+    the true trajectory and landmarks and the measured times (not in ``results.json``)."""
+    return replay_runs(log, [(da, out)], progress=progress, **kw)[0]
+
+
+def replay_runs(
+    log: Path,
+    runs: list[tuple[str, Path]],
+    *,
     rate: float | None = None,
     max_range_m: float | None = None,
     fov_deg: float = 360.0,
     management: bool = False,
     reorder_window_s: float = 1.0,
     progress: Callable[[], None] | None = None,
-) -> dict[str, Any]:
-    """Run SLAM over ``log`` and write ``out`` (replacing it: the command applies
-    :mod:`hil.outputs`). Returns the results (``results.json``'s content) and, under the
-    keys ``"_log"`` and ``"_score"``, the run's :class:`RunLog` and :class:`RunScore`.
-    ``progress()`` is called after each decision."""
-    import numpy as np
-
-    from hil.slam_mcap import SlamRunWriter
-    from hil.stream import (
-        StreamCounts,
-        check_stream_topics,
-        read_steps,
-        read_truth,
-    )
+    stages: bool | None = None,
+    blobs: bool | None = None,
+    overrides: dict[str, Any] | None = None,
+    map_period_s: float | None = None,
+) -> list[dict[str, Any]]:
+    """SLAM over ``log`` once per ``(method, out)`` of ``runs``, from one pass over the log:
+    the stages (or the decoded topics) feed one :class:`SlamStage` per run. A log without the
+    decoded topics goes through the replay stages (:class:`hil.pipeline.stages.FieldReplay`,
+    in memory) first; ``stages`` forces it (True) or refuses it (False); ``blobs`` and
+    ``overrides`` are the stages' (``hil perceive``'s ``--no-blobs`` and ``--config``).
+    ``progress()`` is called after each decision of the first run. The time of the shared
+    stages (decode, perception) is each run's; their sum is not the wall time."""
+    from hil.pipeline.slam_stage import DEFAULT_MAP_PERIOD_NS, SlamOptions, SlamStage
+    from hil.pipeline.stages import FieldReplay, PipelineError
+    from hil.stream import LANDMARKS_TOPIC, ODOMETRY_TOPIC, StreamCounts, read_truth
     from logs import Recorder
-    from slam import OdometryIncrementModel, RangeBearingModel, SectorFov
     from slam.evaluation.scoring import score_run
-    from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, associate_by_time
-    from slam.runner import Decision, LandmarkManagement, SlamRunner
 
-    topics = check_stream_topics(log)
-    counts = StreamCounts()
-    truth = read_truth(log, counts) if "/groundtruth/pose" in topics else None
-    steps = read_steps(log, counts, reorder_window_ns=int(round(reorder_window_s * 1e9)))
-    first = next(steps, None)
-    if first is None:
-        raise ConfigFileError(f"{log}: no usable odometry or landmark message")
-    initial = np.zeros(3)
-    initial_from = "origin"
-    if truth is not None:
-        i = int(np.argmin(np.abs(truth.stamps_ns - first.stamp_ns)))
-        initial = truth.poses[i].copy()
-        gap_s = (truth.stamps_ns[i] - first.stamp_ns) / 1e9
-        initial_from = f"true pose at {truth.stamps_ns[i]} ns ({gap_s:+.3f} s from the first step)"
-    fov = None
-    if max_range_m is not None:
-        fov = SectorFov(max_range_m, math.radians(min(fov_deg, 360.0)) / 2.0)
-    mgmt = LandmarkManagement() if management else None
+    topics, need_stages = replay_plan(log)
+    use_stages = need_stages if stages is None else stages
+    if need_stages and not use_stages:
+        raise ConfigFileError(f"{log}: has no decoded odometry and landmark topics: the stages "
+                              "must run")
+    truth_counts = StreamCounts()
+    truth = read_truth(log, truth_counts) if "/groundtruth/pose" in topics else None
+    period_ns = (DEFAULT_MAP_PERIOD_NS if map_period_s is None
+                 else int(round(map_period_s * 1e9)))
+    base = SlamOptions(max_range_m=max_range_m, fov_deg=fov_deg, management=management,
+                       reorder_window_ns=int(round(reorder_window_s * 1e9)),
+                       map_period_ns=period_ns)
+    field: FieldReplay | None = None
+    times: dict[str, float] = defaultdict(float)
+    cpu: dict[str, float] = defaultdict(float)
+    if use_stages:
+        try:
+            field = FieldReplay(log, overrides=overrides, blobs=blobs)
+        except PipelineError as exc:
+            raise ConfigFileError(str(exc)) from exc
+        # the frames and their calibration, read from the log beside the stages (which do not
+        # pass them on), merged in log-time order
+        frames = [t for t in ("/camera/image", "/camera/calibration")
+                  if t in topics and t in base.copy_topics]
+        source: Iterator[Any] = field.messages()
+        if frames:
+            source = heapq.merge(source, _timed(_decoded_records(log, frames), times, cpu,
+                                                "camera_copy"),
+                                 key=lambda d: d.log_time_ns)
+    else:
+        wanted = [ODOMETRY_TOPIC, LANDMARKS_TOPIC] + [
+            t for t in base.copy_topics if t in topics]
+        source = _timed(_decoded_records(log, wanted), times, cpu, "read")
+    from threadpoolctl import threadpool_limits
 
-    def true_pose_at(stamp_ns: int) -> Any:
-        if truth is None:
-            return None
-        i_est, i_ref = associate_by_time(np.array([stamp_ns]), truth.stamps_ns,
-                                         DEFAULT_MAX_DIFF_NS)
-        return truth.poses[int(i_ref[0])] if i_est.size else None
+    # one BLAS thread: the filter's matrices are small (more threads only contend), and the
+    # sums are then the same on any machine
+    limits = threadpool_limits(limits=1, user_api="blas")
+    slam_stages: list[SlamStage] = []
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    with limits, ExitStack() as files:
+        for i, (da, out) in enumerate(runs):
+            rec = files.enter_context(Recorder(
+                out, overwrite=True, mode="offline",
+                metadata={"source": log.name, "method": da,
+                          "management": "on" if management else "off",
+                          "stages": "on" if use_stages else "off"}))
+            counts = StreamCounts(truth=truth_counts.truth, dropped=truth_counts.dropped.copy())
+            slam_stages.append(SlamStage(
+                rec, replace(base, da=da), truth=truth, counts=counts,
+                pace=Pacer(rate).wait if rate is not None and i == 0 else None,
+                progress=progress if i == 0 else None))
+        for d in source:
+            for st in slam_stages:
+                st.feed(d)
+        logs = []
+        for st in slam_stages:
+            try:
+                logs.append(st.finish())
+            except SlamError as exc:
+                raise ConfigFileError(f"{log}: {exc}") from exc
+    wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
+    if field is not None:
+        for k, v in field.times_s.items():
+            times[k] += v
+        for k, v in field.cpu_s.items():
+            cpu[k] += v
+    true_lms = _true_landmarks(log) if "/groundtruth/landmarks" in topics else {}
+    out_results = []
+    for (da, _), st, run_log in zip(runs, slam_stages, logs):
+        score = score_run(run_log, truth)
+        fov = st.options.fov()
+        mgmt = st.management
+        results: dict[str, Any] = {
+            "log": log.name,
+            "method": da,
+            "stages": use_stages,
+            "management": mgmt.__dict__ if mgmt is not None else None,
+            "field_of_view": None if fov is None else {
+                "max_range_m": fov.max_range_m,
+                "fov_deg": math.degrees(2 * fov.half_angle_rad)},
+            "initial_pose": {"pose": [float(v) for v in (
+                st.initial_pose if st.initial_pose is not None else (0.0, 0.0, 0.0))],
+                "from": st.initial_from},
+            "stream": st.counts.as_dict(),
+            "motion_steps": run_log.motion_steps,
+            "landmarks": int(run_log.landmarks.shape[0]),
+            "true_landmarks": len(true_lms) or None,
+            "tentative_at_end": run_log.tentative,
+            "fallbacks": run_log.fallbacks,
+            "copied": dict(sorted(st.copied.items())),
+            "detections_drawn": st.detections_drawn,
+            "score": _plain(score.as_dict()),
+        }
+        if field is not None:
+            results["faults"] = field.fault_counts()
+            results["stage_faults"] = _plain(field.faults)
+            results["decoded"] = {k: int(v) for k, v in sorted(field.counts.items())}
+        t_run, c_run = defaultdict(float, times), defaultdict(float, cpu)
+        for k, v in st.times_s.items():
+            t_run[k] += v
+        for k, v in st.cpu_s.items():
+            c_run[k] += v
+        span_s = ((st.last_ns - st.first_ns) / 1e9
+                  if st.first_ns is not None and st.last_ns is not None else 0.0)
+        if field is not None:
+            span_s = max(span_s, field.duration_s)
+        by_stage = {g: (sum(t_run.get(k, 0.0) for k in keys), sum(c_run.get(k, 0.0)
+                                                                   for k in keys))
+                    for g, keys in STAGE_GROUPS.items()}
+        if len(runs) == 1:
+            by_stage["other"] = (max(0.0, wall_s - sum(w for w, _ in by_stage.values())),
+                                 max(0.0, cpu_s - sum(c for _, c in by_stage.values())))
+        results["_log"], results["_score"] = run_log, score
+        results["_truth"], results["_true_landmarks"] = truth, true_lms
+        results["_measured"] = {
+            "wall_s": wall_s, "cpu_s": cpu_s, "log_s": span_s, "runs_together": len(runs),
+            "time_per_decision_ms": _time_per_decision_ms(run_log), "stages": by_stage,
+            "detail_s": dict(sorted(t_run.items()))}
+        out_results.append(results)
+    return out_results
 
-    with Recorder(out, overwrite=True, mode="offline",
-                  metadata={"source": log.name, "method": da,
-                            "management": "on" if management else "off"}) as rec:
-        writer = SlamRunWriter(rec, da)
 
-        def on_decision(d: Decision, ekf: Any) -> None:
-            slots = runner.book.confirmed_slots()
-            covs = np.array([ekf.landmark_cov(int(j)) for j in slots]).reshape(-1, 2, 2)
-            # observations as written (moving ones left out): their index in the scan
-            at = {i: k for k, (_, i) in enumerate(d.obs_refs)}
-            writer.write_scan(
-                d.stamp_ns, est_pose=d.pose, pose_cov=d.pose_cov,
-                landmarks_xy=ekf.landmarks[slots], landmark_covs=covs,
-                true_pose=true_pose_at(d.stamp_ns), z=d.scan.z, noise_cov=d.scan.noise_cov,
-                true_ids=d.scan.true_ids, pairs=[(at[i], lid) for i, lid in d.pairs],
-                new=[at[i] for i in d.new], discarded=[at[i] for i in d.discarded],
-                joint_nis=d.joint_nis, fallbacks=d.fallbacks,
-            )
-            if progress is not None:
-                progress()
+def _true_landmarks(log: Path) -> dict[int, tuple[float, float]]:
+    """The true landmarks of a field log's ``/groundtruth/landmarks`` (id -> x, y); empty
+    when that topic is not the field simulator's."""
+    from hil.pipeline import truth
+    from logs import RawFallback, read_messages
 
-        runner = SlamRunner(
-            OdometryIncrementModel(), RangeBearingModel(), da, initial_pose=initial,
-            initial_pose_cov=np.zeros((3, 3)), fov=fov, management=mgmt,
-            on_decision=on_decision,
-        )
-        t0 = time.perf_counter()
-        cpu0 = time.process_time()
-        run_log = runner.run(_paced(_chain(first, steps), Pacer(rate)))
-        wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
-    score = score_run(run_log, truth)
-    results: dict[str, Any] = {
-        "log": log.name,
-        "method": da,
-        "management": mgmt.__dict__ if mgmt is not None else None,
-        "field_of_view": None if fov is None else {
-            "max_range_m": fov.max_range_m, "fov_deg": math.degrees(2 * fov.half_angle_rad)},
-        "initial_pose": {"pose": [float(v) for v in initial], "from": initial_from},
-        "stream": counts.as_dict(),
-        "motion_steps": run_log.motion_steps,
-        "landmarks": int(run_log.landmarks.shape[0]),
-        "tentative_at_end": run_log.tentative,
-        "fallbacks": run_log.fallbacks,
-        "score": _plain(score.as_dict()),
-    }
-    results["_log"], results["_score"] = run_log, score
-    results["_measured"] = {"wall_s": wall_s, "cpu_s": cpu_s,
-                            "time_per_decision_ms": _time_per_decision_ms(run_log)}
-    return results
-
-
-def _chain(first: Step, rest: Iterator[Step]) -> Iterator[Step]:
-    yield first
-    yield from rest
+    out: dict[int, tuple[float, float]] = {}
+    fallback = RawFallback()
+    with read_messages(log, topics=["/groundtruth/landmarks"]) as stream:
+        for rec in stream:
+            msg = rec.decode(fallback=fallback)
+            if isinstance(msg, bytes | bytearray):
+                continue
+            try:
+                parsed = truth.parse_landmarks(msg)
+            except (KeyError, ValueError, AttributeError):
+                continue
+            out.update({k: (v.x_m, v.y_m) for k, v in parsed.items()})
+    return out
 
 
 def _time_per_decision_ms(log: RunLog) -> float:
@@ -227,68 +360,25 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def report_markdown(res: dict[str, Any]) -> str:
-    """``report.md``: what was read, what was decided, how it scores."""
-    score: RunScore = res["_score"]
-    log: RunLog = res["_log"]
-    s = res["stream"]
-    lines = [
-        f"# hil replay: {res['log']}", "",
-        f"- association: `{res['method']}`; landmark management: "
-        f"{'on' if res['management'] else 'off'}; field of view: "
-        f"{res['field_of_view'] or 'none (every landmark predicted)'}",
-        f"- initial pose {res['initial_pose']['pose']} from the {res['initial_pose']['from']}",
-        f"- read: {s['odometry']} odometry increments, {s['observation_sets']} observation sets "
-        f"({s['observations']} observations), {s['truth']} true poses",
-        f"- left out: {s['dropped'] or 'nothing'}; odometry across unbridged gaps: "
-        f"{s['odometry_gaps']}; with zero covariance: {s['zero_odometry_cov']}",
-        f"- decisions: {score.decisions}; map: {res['landmarks']} landmarks "
-        f"({res['tentative_at_end']} tentative at the end); counts: {log.counts}",
-        f"- fallbacks: {res['fallbacks'] or 'none'}", "",
-        "## Scores", "",
-    ]
-    if score.association is not None:
-        lines.append(f"- association (true ids): {score.association}; decisions all right: "
-                     f"{score.right_decisions:.3f}; duplicates at the end: {score.duplicates}")
-    else:
-        lines.append("- association: no true ids in the log")
-    if score.nees_mean is not None and score.ate_aligned is not None:
-        a, u = score.ate_aligned, score.ate_unaligned
-        assert u is not None
-        lines.append(f"- NEES: mean {score.nees_mean:.2f} (3 dof), inside the 95 % chi-square "
-                     f"bounds on {score.nees_inside:.3f} of the decisions")
-        lines.append(f"- ATE (position RMSE, as evo_ape): {a.rmse_m:.3f} m after SE(2) "
-                     f"alignment (rotation {math.degrees(a.rotation_rad):.2f} deg), "
-                     f"{u.rmse_m:.3f} m unaligned; {a.n} poses, {a.unmatched} without a true "
-                     "pose within 10 ms")
-    else:
-        lines.append("- NEES / ATE: no true trajectory in the log")
-    for name, c in (("joint update", score.nis_joint), ("each pairing", score.nis_pairs)):
-        lines.append(f"- NIS of {name}: {c.n} values, mean NIS/dof {c.mean_per_dof:.2f}, "
-                     f"inside the 95 % bounds {c.inside:.3f} (above {c.above:.3f}, below "
-                     f"{c.below:.3f})")
-    m = res["_measured"]
-    lines += ["", f"Measured (not in results.json): {m['wall_s']:.1f} s wall, {m['cpu_s']:.1f} s "
-              f"CPU, association {m['time_per_decision_ms']:.2f} ms per decision.", ""]
-    return "\n".join(lines)
-
-
 def run(args: argparse.Namespace) -> int:
+    from hil.replay_report import report_names, write_report
+
     log, out = Path(args.log), Path(args.out)
     if out.suffix.lower() != ".mcap":
         raise ConfigFileError(f"{out}: output must be a .mcap file")
     if not log.is_file():
         raise ConfigFileError(f"{log}: no such file")
-    from hil.stream import LANDMARKS_TOPIC, check_stream_topics
+    from hil.stream import LANDMARKS_TOPIC
 
-    topics = check_stream_topics(log)  # before any output is touched
+    topics, stages = replay_plan(log)  # before any output is touched
     inputs = [log]
     check_output(out, force=args.force, inputs=inputs)
     if args.report is not None:
-        check_output_dir(args.report, REPORT_NAMES, force=args.force, inputs=inputs)
+        check_output_dir(args.report, report_names(), force=args.force, inputs=inputs)
     from tqdm import tqdm
 
-    bar = tqdm(total=topics.get(LANDMARKS_TOPIC) or None, unit="set", desc="hil replay",
+    total = topics.get("/camera/image" if stages else LANDMARKS_TOPIC)
+    bar = tqdm(total=total or None, unit="set", desc="hil replay",
                disable=not sys.stderr.isatty(), file=sys.stderr)
     with StagedFiles(force=args.force, inputs=inputs) as staged, bar:
         tmp_out = staged.add(out)
@@ -296,15 +386,12 @@ def run(args: argparse.Namespace) -> int:
                      fov_deg=args.fov_deg, management=args.manage,
                      reorder_window_s=args.reorder_window_s, progress=bar.update)
         if args.report is not None:
-            tmp_md = staged.add(args.report / "report.md")
-            tmp_json = staged.add(args.report / "results.json")
-            tmp_md.write_text(report_markdown(res), encoding="utf-8")
-            public = {k: v for k, v in res.items() if not k.startswith("_")}
-            tmp_json.write_text(json.dumps(public, indent=2, sort_keys=True) + "\n",
-                                encoding="utf-8")
+            write_report([res], {n: staged.add(args.report / n) for n in report_names()})
     score: RunScore = res["_score"]
     line = (f"hil replay: {log.name}: {score.decisions} decisions ({res['method']}), "
             f"{res['landmarks']} landmarks")
+    if res["true_landmarks"]:
+        line += f" ({res['true_landmarks']} true)"
     if score.association is not None:
         line += f", associations {score.association}, {score.duplicates} duplicates"
     if score.ate_aligned is not None:
@@ -312,10 +399,18 @@ def run(args: argparse.Namespace) -> int:
     if score.nis_joint.n:
         line += f", joint NIS/dof {score.nis_joint.mean_per_dof:.2f}"
     print(line)
+    m = res["_measured"]
+    rt = f"{m['log_s'] / m['wall_s']:.1f}x real time" if m["wall_s"] > 0 else ""
+    print(f"hil replay: {m['log_s']:.1f} s of log in {m['wall_s']:.1f} s ({rt}); time per stage "
+          "(wall s, not in the files): " + ", ".join(
+              f"{k} {w:.2f}" for k, (w, _) in m["stages"].items()))
+    if "faults" in res:
+        print(f"hil replay: faults {json.dumps(res['faults'])}")
     dropped = res["stream"]["dropped"]
     if dropped:
         print(f"hil replay: left out {dropped}", file=sys.stderr)
-    written = [str(out)] + ([str(args.report / n) for n in REPORT_NAMES] if args.report else [])
+    written = [str(out)] + ([str(args.report / n) for n in report_names()]
+                            if args.report else [])
     print(f"hil replay: wrote {', '.join(written)}")
     sys.stdout.flush()
     return 0

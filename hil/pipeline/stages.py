@@ -96,12 +96,16 @@ class PipelineError(ValueError):
 @dataclass(frozen=True, slots=True)
 class Decoded:
     """One decoded message: write it with ``Recorder.write(topic, message, log_time_ns=...,
-    publish_time_ns=...)``."""
+    publish_time_ns=...)``. ``pixels``: for a ``/perception/landmarks`` message made from a
+    frame, each observation's outline in the image ((k, 2) pixels: a marker's 4 corners, a
+    blob's box), in the order of its observations (the SLAM stage draws them over the frame;
+    not written by ``hil perceive``); None otherwise."""
 
     topic: str
     message: Any
     log_time_ns: int
     publish_time_ns: int | None = None
+    pixels: tuple[np.ndarray, ...] | None = None
 
 
 def _stamp() -> tuple[float, float]:
@@ -403,10 +407,11 @@ class FieldReplay:
         self.cpu_s[stage] += cpu - t0[1]
 
     def _emit(self, topic: str, message: Any, log_time_ns: int,
-              publish_time_ns: int | None = None) -> None:
+              publish_time_ns: int | None = None,
+              pixels: tuple[np.ndarray, ...] | None = None) -> None:
         self._seq += 1
         heapq.heappush(self._out, (log_time_ns, self._seq,
-                                   Decoded(topic, message, log_time_ns, publish_time_ns)))
+                                   Decoded(topic, message, log_time_ns, publish_time_ns, pixels)))
         self.counts[topic] += 1
 
     def _release(self, watermark: int | None) -> Iterator[Decoded]:
@@ -539,7 +544,10 @@ class FieldReplay:
             for o, lid in zip(obs, ids)))
         self._p["observations"] += len(obs)
         self._add("robot_frame", t3)
-        self._emit(LANDMARKS_TOPIC, msg, stamp_ns)
+        pixels = tuple(np.zeros((0, 2)) if o.detection is None else
+                       np.asarray(o.detection.image_points_px, dtype=float).reshape(-1, 2)
+                       for o in obs)
+        self._emit(LANDMARKS_TOPIC, msg, stamp_ns, pixels=pixels)
 
     def _frames_ready(self, now_ns: int, final: bool = False) -> None:
         hist = self._history

@@ -150,9 +150,19 @@ def test_replay_known_is_exact_and_close_to_the_truth(log_path: Path, tmp_path: 
     assert 0.7 < score.nis_joint.mean_per_dof < 1.3 and score.nis_joint.inside > 0.9
     assert 0.7 < score.nis_pairs.mean_per_dof < 1.3
     topics = _topics(out)
-    for topic in ("/slam/pose", "/slam/map", "/slam/associations", "/tf",
+    for topic in ("/slam/pose", "/slam/associations", "/tf",
                   "/slam/pose_covariance", "/perception/landmarks", "/groundtruth/pose"):
         assert topics.count(topic) == n_sets, topic
+    # the map, its points and the path: at every decision here (5 Hz, the map's rate), and
+    # the final map once more at the end
+    for topic in ("/slam/map", "/slam/landmark_points", "/slam/path"):
+        assert topics.count(topic) == n_sets + 1, topic
+    assert topics.count("/diagnostics") == 1  # the stream's counts (hil.slam) at the end
+    cloud = [r.decode() for r in read_messages([out], topics=["/slam/landmark_points"])][-1]
+    xyz = np.frombuffer(cloud.data, dtype=np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                                    ("id", "<u4")]))
+    np.testing.assert_allclose(np.column_stack((xyz["x"], xyz["y"])), log.landmarks, atol=1e-5)
+    assert xyz["id"].tolist() == log.landmark_ids.tolist()
     assoc = [r.decode() for r in read_messages([out], topics=["/slam/associations"])]
     assert sum(len(a.pairs) for a in assoc) == score.association["tp"]
     assert {p.landmark_id for a in assoc for p in a.pairs} <= set(log.landmark_ids.tolist())
@@ -215,16 +225,17 @@ def test_a_log_with_raw_topics_only_is_refused_in_one_line(
     out = tmp_path / "out.mcap"
     assert main(["replay", str(raw), "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1
-    assert "no /odometry/wheels or /perception/landmarks topic" in err[0]
-    assert "raw device topics only (/can/rx)" in err[0]
+    assert len(err) == 1  # odometry could be decoded (/can/rx), there is nothing to perceive
+    assert "no /perception/landmarks (or /camera/image to perceive) topic" in err[0]
+    assert "/odometry/wheels" not in err[0] and "topics: /can/rx" in err[0]
     assert not out.exists()
     only_odom = tmp_path / "odom.mcap"
     with Recorder(only_odom, mode="offline") as rec:
         rec.write("/odometry/wheels", WheelOdometry(T0_NS), log_time_ns=T0_NS)
     assert main(["replay", str(only_odom), "-o", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "no /perception/landmarks topic" in err and "/odometry/wheels or" not in err
+    assert "no /perception/landmarks (or /camera/image to perceive) topic" in err
+    assert "no /odometry/wheels" not in err
 
 
 def test_a_log_without_truth_or_ids_is_scored_by_nis_only(tmp_path: Path) -> None:
