@@ -24,7 +24,7 @@ import math
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
@@ -131,7 +131,7 @@ def replay_plan(log: Path) -> tuple[dict[str, int], bool]:
     return topics, True
 
 
-def _decoded_records(log: Path, topics: list[str]) -> Iterator[Any]:
+def _decoded_records(log: Path, topics: Sequence[str]) -> Iterator[Any]:
     """A decoded log's records as :class:`Decoded` (a record that does not decode: its bytes)."""
     from hil.pipeline.stages import Decoded
     from logs import RawFallback, read_messages
