@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+#: the Foxglove layout of a replay's output (3D map, camera with detections, plots, diagnostics)
+LAYOUT = Path(__file__).resolve().parent / "layouts" / "replay.foxglove-layout.json"
 REPORT_FILES = ("report.md", "results.json", "map.png", "consistency.png", "associations.png")
 OUTCOME_NAMES = ("tp", "fp", "false_new", "discarded", "tn")
 

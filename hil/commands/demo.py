@@ -1,49 +1,68 @@
 """``hil demo``: the main job on built-in data, start to end, in about two minutes.
 
-1. record the simulated robot's devices live to MCAP (encoder board behind an SLCAN adapter on
-   a pseudo-terminal, rangefinder on a pseudo-terminal) through the real drivers;
-2. replay that log through the unchanged encoder driver (python-can interface ``mcap``) and
-   check that it decodes to the same odometry that was recorded;
-3. one simulated EKF-SLAM run with LSDA to an MCAP with a Foxglove layout;
-4. a short Monte Carlo of the paper's consistency experiment (known, nn, jcbb, lsda; low and
-   high noise) with its plots and report.
+1. the field simulator (:mod:`hil.pipeline.field`): a seeded run of the yard world (90 s: one
+   lap of its loop) through the real devices and drivers to a sensor-level log, ``field.mcap``
+   (encoder CAN frames, the PTZ head's serial traffic, rendered JPEG frames, the truth);
+2. ``hil replay`` of that log with LSDA and with NN in one pass: the replay stages decode the
+   recorded bytes through the unchanged drivers (checked: the same odometry as recorded live)
+   and perceive the frames once, and one SLAM stage per method writes ``slam_<method>.mcap``;
+3. the report (``report/``: markdown, map, NEES/NIS and association PNGs, ``results.json``) and
+   the Foxglove layout beside the MCAPs;
+4. the comparison table: pose RMSE, association precision and recall, landmarks mapped against
+   true, time per stage.
 
 Every argument and every output file is checked before step 1; the files follow
 :mod:`hil.outputs` (refused if they exist unless ``--force``; temporary name, then renamed).
+``record_devices`` and ``replay_encoders`` (the live recording of ``hil record``'s default
+rig and its replay through the encoder driver) are kept for the tests and for use from Python.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
+import sys
+import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
-from hil.argtypes import positive_int, positive_seconds
-from hil.commands.eval import paper_output_names
+from hil.argtypes import non_negative_int, positive_seconds
 from hil.outputs import (
+    StagedFiles,
     add_force_argument,
     atomic_output,
     check_output_dir,
     part_path,
-    staged_directory,
 )
+from hil.replay_report import LAYOUT
 
-if TYPE_CHECKING:
-    from slam.evaluation import RunResult
+#: what ``hil demo -o DIR`` writes (the report's files go to DIR/report)
+FIELD = "field.mcap"
+DEVICES = "devices.mcap"
+METHODS = ("lsda", "nn")
+REPORT_DIR = "report"
+#: the demo's run: one lap of the yard's 44 m loop at 0.5 m/s (88 s)
+DEFAULT_WORLD, DEFAULT_DURATION_S, DEFAULT_SEED = "yard", 90.0, 1
 
-#: what ``hil demo -o DIR`` writes (the experiment's files go to DIR/eval)
-DEVICES, SLAM = "devices.mcap", "slam_lsda.mcap"
-EVAL_DIR = "eval"
-NOISES = ("low", "high")
+
+def slam_name(method: str) -> str:
+    return f"slam_{method}.mcap"
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("demo", help="run the main job on built-in data")
+    p = sub.add_parser(
+        "demo", help="run the main job on built-in data",
+        description="Simulate a seeded field log of the yard world, replay it through the "
+        "drivers, perception and EKF-SLAM with LSDA and with NN, print the comparison and "
+        "write the report and the SLAM MCAPs with a Foxglove layout.")
     p.add_argument("-o", "--out", default="out/demo", help="output directory")
-    p.add_argument("--runs", type=positive_int, default=4,
-                   help="Monte Carlo runs of the experiment (>= 1)")
-    p.add_argument("--record-s", type=positive_seconds, default=4.0,
-                   help="seconds of device recording (> 0)")
+    p.add_argument("--world", default=DEFAULT_WORLD,
+                   help=f"a world file or a built-in world (default {DEFAULT_WORLD})")
+    p.add_argument("--duration", type=positive_seconds, default=DEFAULT_DURATION_S,
+                   metavar="S", help=f"seconds simulated (default {DEFAULT_DURATION_S:g}: one "
+                   "lap of the yard)")
+    p.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED, metavar="N",
+                   help=f"the simulation's seed (default {DEFAULT_SEED})")
     add_force_argument(p)
     p.set_defaults(func=run)
 
@@ -99,38 +118,60 @@ def replay_encoders(path: Path) -> tuple[int, int, int]:
     return len(events), len(recorded), same
 
 
-def _simulate(out: Path, force: bool) -> tuple[Path, RunResult]:
-    from hil.eval_run import LAYOUT, simulate_to_mcap
-    from hil.outputs import StagedFiles
+def _odometry_check(field: Path) -> tuple[list[Any], Any]:
+    """(the odometry the field log recorded live, a tap that collects the replayed one)."""
+    from logs import read_messages
 
-    slam_path = out / SLAM
-    with StagedFiles(force=force) as staged:
-        tmp, tmp_layout = staged.add(slam_path), staged.add(out / LAYOUT.name)
-        res = simulate_to_mcap(tmp, method="lsda", noise="low", layout_path=tmp_layout)
-    return slam_path, res
+    recorded = [r.decode() for r in read_messages([field], topics=["/odometry/wheels"])]
+    replayed: list[Any] = []
+
+    def tap(d: Any) -> None:
+        if d.topic == "/odometry/wheels":
+            replayed.append(d.message)
+
+    tap.replayed = replayed  # type: ignore[attr-defined]
+    return recorded, tap
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.eval_paper import PaperConfig, run_paper, write_outputs
-    from hil.eval_run import LAYOUT
+    from hil.commands.replay import replay_runs
+    from hil.pipeline.field import FieldSession
+    from hil.replay_report import comparison_rows, report_names, text_table, write_report
+    from hil_mocks.sim.field_world import resolve_world
 
     out = Path(args.out)
-    cfg = PaperConfig(runs=args.runs, noises=NOISES)
-    cfg.check()
-    check_output_dir(out, [DEVICES, part_path(DEVICES).name, SLAM, LAYOUT.name],
-                     force=args.force)
-    check_output_dir(out / EVAL_DIR, paper_output_names(cfg.noises), force=args.force)
-    devices = record_devices(out, args.record_s, force=args.force)
-    n_events, n_recorded, same = replay_encoders(devices)
-    print(f"[2/4] replayed {devices} through the encoder driver: {n_events} odometry events, "
-          f"{same} of {n_recorded} recorded ones identical in ticks")
-    slam_path, res = _simulate(out, args.force)
-    print(f"[3/4] SLAM run (lsda, low noise): {res.scans_done} scans, {res.duplicates} duplicate "
-          f"landmarks -> {slam_path} (+ Foxglove layout beside it)")
-    paper = run_paper(cfg)
-    with staged_directory(out / EVAL_DIR, force=args.force) as stage:
-        written = write_outputs(paper, stage)
-    files = [out / EVAL_DIR / f.name for f in written]
-    print(f"[4/4] consistency experiment, {args.runs} runs: " + ", ".join(str(f) for f in files))
-    print(f"hil demo: done; open {out / EVAL_DIR / 'report.md'} and {slam_path} in Foxglove")
+    world = resolve_world(args.world)
+    names = [FIELD, part_path(FIELD).name, LAYOUT.name] + [slam_name(m) for m in METHODS]
+    check_output_dir(out, names, force=args.force, inputs=[world.path])
+    check_output_dir(out / REPORT_DIR, report_names(), force=args.force, inputs=[world.path])
+    t_start = time.monotonic()
+    field = out / FIELD
+    with atomic_output(field, force=args.force, inputs=[world.path]) as tmp:
+        summary = FieldSession(world, tmp, seed=args.seed, duration_s=args.duration).run()
+    c = summary.counts
+    print(f"[1/4] simulated {summary.duration_s:.0f} s of the {world.name} world (seed "
+          f"{args.seed}) in {summary.wall_s:.1f} s: "
+          f"{summary.health.get('encoders', {}).get('frames', 0)} CAN frames, "
+          f"{c.get('/camera/image', 0)} camera frames, {c.get('/ptz/state', 0)} PTZ positions "
+          f"-> {field}")
+    sys.stdout.flush()
+    recorded, tap = _odometry_check(field)
+    with StagedFiles(force=args.force, inputs=[field]) as staged:
+        runs = [(m, staged.add(out / slam_name(m))) for m in METHODS]
+        results = replay_runs(field, runs, tap=tap)
+        same = sum(1 for a, b in zip(recorded, tap.replayed) if a == b)
+        m0 = results[0]["_measured"]
+        print(f"[2/4] replayed {field.name} through the drivers, perception and EKF-SLAM "
+              f"({', '.join(METHODS)}) in {m0['wall_s']:.1f} s: odometry decoded from the "
+              f"recorded CAN frames {same} of {len(recorded)} identical to the live one; "
+              f"faults {results[0].get('faults', {})}")
+        shutil.copyfile(LAYOUT, staged.add(out / LAYOUT.name))
+        write_report(results, {n: staged.add(out / REPORT_DIR / n) for n in report_names()})
+    print(f"[3/4] wrote {', '.join(str(out / slam_name(m)) for m in METHODS)}, "
+          f"{out / LAYOUT.name} and the report {out / REPORT_DIR / 'report.md'}")
+    print("[4/4] comparison (the same log, the same stages; time per stage in wall s):")
+    print(text_table(comparison_rows(results)))
+    report, slam0 = out / REPORT_DIR / "report.md", out / slam_name(METHODS[0])
+    print(f"hil demo: done in {time.monotonic() - t_start:.0f} s; open {report}, and {slam0} "
+          f"in Foxglove (layout {out / LAYOUT.name}) or Rerun (rerun {slam0})")
     return 0

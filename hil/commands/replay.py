@@ -21,6 +21,7 @@ import argparse
 import heapq
 import json
 import math
+import shutil
 import sys
 import time
 from collections import defaultdict
@@ -186,13 +187,15 @@ def replay_runs(
     blobs: bool | None = None,
     overrides: dict[str, Any] | None = None,
     map_period_s: float | None = None,
+    tap: Callable[[Any], None] | None = None,
 ) -> list[dict[str, Any]]:
     """SLAM over ``log`` once per ``(method, out)`` of ``runs``, from one pass over the log:
     the stages (or the decoded topics) feed one :class:`SlamStage` per run. A log without the
     decoded topics goes through the replay stages (:class:`hil.pipeline.stages.FieldReplay`,
     in memory) first; ``stages`` forces it (True) or refuses it (False); ``blobs`` and
     ``overrides`` are the stages' (``hil perceive``'s ``--no-blobs`` and ``--config``).
-    ``progress()`` is called after each decision of the first run. The time of the shared
+    ``progress()`` is called after each decision of the first run; ``tap(decoded)`` with every
+    message the stages (or the log) give, before the SLAM stages see it. The time of the shared
     stages (decode, perception) is each run's; their sum is not the wall time."""
     from hil.pipeline.slam_stage import DEFAULT_MAP_PERIOD_NS, SlamOptions, SlamStage
     from hil.pipeline.stages import FieldReplay, PipelineError
@@ -253,6 +256,8 @@ def replay_runs(
                 pace=Pacer(rate).wait if rate is not None and i == 0 else None,
                 progress=progress if i == 0 else None))
         for d in source:
+            if tap is not None:
+                tap(d)
             for st in slam_stages:
                 st.feed(d)
         logs = []
@@ -361,7 +366,7 @@ def _plain(value: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.replay_report import report_names, write_report
+    from hil.replay_report import LAYOUT, report_names, write_report
 
     log, out = Path(args.log), Path(args.out)
     if out.suffix.lower() != ".mcap":
@@ -374,7 +379,8 @@ def run(args: argparse.Namespace) -> int:
     inputs = [log]
     check_output(out, force=args.force, inputs=inputs)
     if args.report is not None:
-        check_output_dir(args.report, report_names(), force=args.force, inputs=inputs)
+        check_output_dir(args.report, [*report_names(), "replay.foxglove-layout.json"],
+                         force=args.force, inputs=inputs)
     from tqdm import tqdm
 
     total = topics.get("/camera/image" if stages else LANDMARKS_TOPIC)
@@ -387,6 +393,7 @@ def run(args: argparse.Namespace) -> int:
                      reorder_window_s=args.reorder_window_s, progress=bar.update)
         if args.report is not None:
             write_report([res], {n: staged.add(args.report / n) for n in report_names()})
+            shutil.copyfile(LAYOUT, staged.add(args.report / LAYOUT.name))
     score: RunScore = res["_score"]
     line = (f"hil replay: {log.name}: {score.decisions} decisions ({res['method']}), "
             f"{res['landmarks']} landmarks")
@@ -410,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
     if dropped:
         print(f"hil replay: left out {dropped}", file=sys.stderr)
     written = [str(out)] + ([str(args.report / n) for n in report_names()]
-                            if args.report else [])
+                            + [str(args.report / LAYOUT.name)] if args.report else [])
     print(f"hil replay: wrote {', '.join(written)}")
     sys.stdout.flush()
     return 0
