@@ -139,6 +139,7 @@ class SlamStage:
         self._seq = 0
         self._last_out: int | None = None
         self._last_decision: Decision | None = None
+        self._end_ns = 0  # the latest log time written
         self._finished: RunLog | None = None
 
     # ------------------------------------------------------------------ input
@@ -204,6 +205,7 @@ class SlamStage:
         t0 = _clock()
         topic, msg, log_ns, pub_ns = item
         self.recorder.write(topic, msg, log_time_ns=log_ns, publish_time_ns=pub_ns)
+        self._end_ns = max(self._end_ns, log_ns)
         self.copied[topic] += 1
         self._add("write", t0)
 
@@ -298,13 +300,13 @@ class SlamStage:
             t0 = _clock()
             self.writer.write_map(last.stamp_ns, log.landmarks, log.landmark_covs,
                                   [int(v) for v in log.landmark_ids])
-            self._write_summary(max(last.stamp_ns, self.last_ns or 0), log)
+            self._write_summary(max(last.stamp_ns, self.last_ns or 0, self._end_ns), log)
             self._add("write", t0)
         self._finished = log
         return log
 
     def _write_summary(self, t_ns: int, log: RunLog) -> None:
-        """The run's counts on ``/diagnostics`` (``hil.slam``; WARNING when something was left
+        """The run's counts on ``/diagnostics`` at the end (``hil.slam``; WARNING when something was left
         out): what was read and dropped, decisions, landmarks, fallbacks."""
         import json
 

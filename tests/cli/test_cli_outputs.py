@@ -207,17 +207,17 @@ def test_eval_paper_force_replaces_and_leaves_no_staging(tmp_path: Path) -> None
 def test_demo_checks_everything_before_recording(tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "demo"
-    (out / "eval").mkdir(parents=True)
-    (out / "eval" / "results.json").write_text("{}")
+    (out / "report").mkdir(parents=True)
+    (out / "report" / "results.json").write_text("{}")
     t0 = time.monotonic()
     assert main(["demo", "-o", str(out)]) == 2
     assert "results.json: exists (use --force" in capsys.readouterr().err
-    for runs in ("0", "-1"):
+    for seed in ("x", "-1"):
         with pytest.raises(SystemExit) as exc:
-            main(["demo", "--runs", runs, "-o", str(tmp_path / "other")])
+            main(["demo", "--seed", seed, "-o", str(tmp_path / "other")])
         assert exc.value.code == 2
-    assert time.monotonic() - t0 < 5  # nothing recorded
-    assert sorted(p.name for p in out.iterdir()) == ["eval"]
+    assert time.monotonic() - t0 < 5  # nothing simulated
+    assert sorted(p.name for p in out.iterdir()) == ["report"]
     assert not (tmp_path / "other").exists()
 
 
