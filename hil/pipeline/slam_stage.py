@@ -306,8 +306,8 @@ class SlamStage:
         return log
 
     def _write_summary(self, t_ns: int, log: RunLog) -> None:
-        """The run's counts on ``/diagnostics`` at the end (``hil.slam``; WARNING when something was left
-        out): what was read and dropped, decisions, landmarks, fallbacks."""
+        """The run's counts on ``/diagnostics`` at the end (``hil.slam``; WARNING when
+        something was left out): what was read and dropped, decisions, landmarks, fallbacks."""
         import json
 
         from foxglove_schemas_protobuf.Log_pb2 import Log
