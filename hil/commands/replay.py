@@ -48,8 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "replay", help="EKF-SLAM over the odometry and landmark topics of a log",
         description="Runs EKF-SLAM over /odometry/wheels (pose increments with covariance) and "
         "/perception/landmarks (range-bearing observations with covariance) of LOG and writes "
-        "the estimate, map and associations to OUT.mcap; /groundtruth/pose, when the log has "
-        "it, is used for scoring and for the initial pose. The output is byte-reproducible.",
+        "the estimate, path, map, associations, camera frames with the detections drawn and "
+        "diagnostics to OUT.mcap. A field log without those topics (raw CAN frames, PTZ serial "
+        "bytes, JPEG frames) goes through the replay stages first, in memory (the drivers on "
+        "the recorded bytes, then perception). /groundtruth/pose, when the log has it, is used "
+        "for scoring and for the initial pose. The output is byte-reproducible.",
     )
     p.add_argument("log", type=Path, metavar="LOG.mcap", help="input log (never modified)")
     p.add_argument("--da", choices=METHODS, default="lsda",
@@ -62,7 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("-o", "--out", type=Path, required=True, metavar="OUT.mcap",
                    help="output MCAP")
     p.add_argument("--report", type=Path, metavar="DIR", default=None,
-                   help="also write DIR/report.md and DIR/results.json")
+                   help="also write the report to DIR: report.md, map.png, consistency.png, "
+                   "associations.png, results.json and the Foxglove layout")
     p.add_argument("--max-range-m", type=finite_float(above=0.0), default=None,
                    help="the sensor's range in m (default: no field of view: every map "
                    "landmark is predicted, and none is removed for not being seen)")
