@@ -54,10 +54,11 @@ def child(path: str, mode: str, tmp: str) -> None:
     elif mode == "file":
         decoded = Path(tmp) / "decoded.mcap"
         perceive_to_mcap(Path(path), decoded)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         res = replay(decoded, Path(tmp) / "slam.mcap", da="lsda")
-        out["perceive_s"] = t1 - t0
+        out["perceive_s"], out["perceive_cpu_s"] = t1 - t0, c1 - c0
         out["replay_s"] = time.perf_counter() - t1
+        out["replay_cpu_s"] = time.process_time() - c1
         out["decisions"] = res["score"]["decisions"]
     else:
         methods = ["lsda", "nn"] if mode == "demo" else ["lsda"]
@@ -131,14 +132,19 @@ def main() -> None:
           f" CPU = {dur / mem['wall_s']:.1f}x real time wall, {dur / mem['cpu_s']:.1f}x CPU; "
           f"peak RSS {mem_rss:.0f} MB (+{mem_rss - read_rss:.0f} MB over reading the log); "
           f"OUT {mem['out_mb']:.1f} MB")
-    print(f"  {'stage':12s} {'wall s':>7s} {'CPU s':>7s} {'x real time (wall)':>19s}")
+    print(f"  {'stage':12s} {'wall s':>7s} {'CPU s':>7s} {'x real time (wall)':>19s} "
+          f"{'x real time (CPU)':>18s}")
     for g in GROUPS:
         w, c = mem["stages"].get(g, (0.0, 0.0))
-        print(f"  {g:12s} {w:7.2f} {c:7.2f} {dur / max(w, 1e-9):19.1f}")
-    print(f"\nthrough a temporary decoded file: hil perceive {via['perceive_s']:.2f} s + hil "
-          f"replay {via['replay_s']:.2f} s = {via['wall_s']:.2f} s wall "
-          f"({dur / via['wall_s']:.1f}x real time), peak RSS {via_rss:.0f} MB; in memory: "
-          f"{mem['wall_s'] / via['wall_s']:.2f} of that time (and the output has the frames)")
+        print(f"  {g:12s} {w:7.2f} {c:7.2f} {dur / max(w, 1e-9):19.1f} "
+              f"{dur / max(c, 1e-9):18.1f}")
+    print(f"\nthrough a temporary decoded file: hil perceive {via['perceive_s']:.2f} s "
+          f"({via['perceive_cpu_s']:.2f} s CPU) + hil replay {via['replay_s']:.2f} s "
+          f"({via['replay_cpu_s']:.2f} s CPU) = {via['wall_s']:.2f} s wall, {via['cpu_s']:.2f} s "
+          f"CPU ({dur / via['cpu_s']:.1f}x real time CPU), peak RSS {via_rss:.0f} MB; in "
+          f"memory: {mem['cpu_s'] / via['cpu_s']:.2f} of that CPU time and "
+          f"{mem['wall_s'] / via['wall_s']:.2f} of the wall time (and its output has the "
+          "frames)")
     print(f"\nhil demo's pass (LSDA and NN from one run of the stages): {demo['wall_s']:.2f} s "
           f"wall, {demo['cpu_s']:.2f} s CPU = {dur / demo['wall_s']:.1f}x real time; peak RSS "
           f"{demo_rss:.0f} MB")
