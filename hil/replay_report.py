@@ -173,7 +173,12 @@ def report_markdown(results: Sequence[Mapping[str, Any]]) -> str:
     lines += ["", "## Comparison", ""]
     lines += markdown_table(comparison_rows(results))
     lines += ["", "Precision = tp / (tp + fp); recall = tp / (tp + fp + false_new + discarded) "
-              "(true ids). Pose RMSE as `evo_ape`, after SE(2) alignment and without.", "",
+              "(true ids). Pose RMSE as `evo_ape`, after SE(2) alignment and without. Times "
+              "are wall seconds measured on this run (not in results.json)."]
+    if len(results) > 1 and first["_measured"].get("runs_together", 1) > 1:
+        lines.append("The runs shared one pass over the log: decode and perception ran once "
+                     "for all of them (the same figures), the total is the pass's.")
+    lines += ["",
               "![map and path against the truth](map.png)", "",
               "![NEES and NIS](consistency.png)", "",
               "![association confusion](associations.png)", ""]
