@@ -10,7 +10,10 @@ fault, deterministic) is recorded like a result, anything else (a bug, a lost wo
 reported as ``error`` and not recorded, so a rerun tries it again. No task is retried.
 
 Each log gets ``OUTDIR/<kind>/<stem>-<hash of its path>.json`` (written as it completes), each
-batch ``OUTDIR/<kind>_summary.csv`` and ``.md`` (every log, in path order). A result is up to
+batch ``OUTDIR/<kind>_summary.csv``, ``.json`` and ``.md`` (every log, in path order; a kind
+with ``rows_key`` has one row per entry of that list of its result, e.g. per method). A kind
+that ``writes_outputs`` gets ``options["_outputs"]``: the path prefix (``OUTDIR/<kind>/<stem>-
+<hash>``) its own output files start with (not part of the options hash). A result is up to
 date when its input's path, size and mtime and the hash of the kind and options are those
 recorded: a rerun reuses it (``force`` redoes every log).
 """
@@ -57,25 +60,31 @@ class BatchError(UsageError):
 @dataclass(frozen=True)
 class TaskKind:
     """A registered kind: ``func`` (None while not available: ``unavailable`` says why) and the
-    summary's columns as (header, key of the task's dict)."""
+    summary's columns as (header, key of the task's dict, or of each row of
+    ``result[rows_key]`` when ``rows_key`` is set). ``writes_outputs``: the task gets
+    ``options["_outputs"]``, the prefix of its output files."""
 
     name: str
     func: Task | None
     columns: tuple[tuple[str, str], ...]
     description: str
     unavailable: str = ""
+    rows_key: str | None = None
+    writes_outputs: bool = False
 
 
 TASKS: dict[str, TaskKind] = {}
 
 
 def register_task(name: str, func: Task | None, *, columns: Sequence[tuple[str, str]],
-                  description: str, unavailable: str = "") -> None:
+                  description: str, unavailable: str = "", rows_key: str | None = None,
+                  writes_outputs: bool = False) -> None:
     """Register (or replace) a task kind. ``func`` must be importable by module and name
     (a module-level function), since Dask sends it to the workers by reference."""
     if func is None and not unavailable:
         raise ValueError(f"task kind {name!r}: no function and no reason")
-    TASKS[name] = TaskKind(name, func, tuple(columns), description, unavailable)
+    TASKS[name] = TaskKind(name, func, tuple(columns), description, unavailable, rows_key,
+                           writes_outputs)
 
 
 def task_kind(name: str) -> TaskKind:
@@ -172,11 +181,86 @@ INFO_COLUMNS = (("status", "status"), ("messages", "messages"), ("topics", "topi
 register_task("info", info_task, columns=INFO_COLUMNS,
               description="what `hil log info` reports: status, per-topic counts, time span, "
               "problems")
-_RUNNER = "it needs the SLAM runner, hil replay"
-register_task("replay", None, columns=(), description="replay each log through SLAM",
-              unavailable=_RUNNER)
-register_task("score", None, columns=(), description="score each log's SLAM run against the "
-              "truth", unavailable=_RUNNER)
+
+
+# ---- the SLAM tasks: replay and score ------------------------------------------------------
+#: what a log without truth lacks for ``score``
+NO_TRUTH = "no /groundtruth/pose messages: no true trajectory to score against"
+NO_TRUE_IDS = "no true ids in /perception/landmarks: association cannot be scored"
+
+
+def _slam_task(path: str, options: dict[str, Any], *, keep: bool) -> dict[str, Any]:
+    """Every method of ``options["da"]`` (default lsda) over one log through
+    :func:`hil.commands.replay.replay`; ``keep``: the SLAM outputs are kept as
+    ``<options["_outputs"]>.<method>.mcap``, else written to a temporary directory."""
+    from hil.slam_eval import parse_methods, replay_options
+
+    log = Path(path)
+    methods = parse_methods(options.get("da") or ["lsda"])
+    common = replay_options(options)
+    with _quiet_reader():  # a truncated log is reported in the summary, not warned about
+        return _slam_runs(log, methods, common, options, keep=keep)
+
+
+def _slam_runs(log: Path, methods: list[str], common: dict[str, Any], options: dict[str, Any],
+               *, keep: bool) -> dict[str, Any]:
+    import tempfile
+
+    from hil.slam_eval import run_method
+
+    path = str(log)
+    status = info_task(path, {})  # the log's completeness (no decoding: ~2 % of a replay)
+    problems = [f"{p} (the scores are of the messages before it)" for p in status["problems"]
+                if status["status"] != "complete"]
+    rows: list[dict[str, Any]] = []
+    runs: dict[str, Any] = {}
+    outputs: dict[str, str] = {}
+    with tempfile.TemporaryDirectory(prefix="hil-batch-") as tmp:
+        for m in methods:
+            if keep:
+                out = Path(f"{options['_outputs']}.{m}.mcap")
+                outputs[m] = out.name
+            else:
+                out = Path(tmp) / f"{m}.mcap"
+            with atomic_output(out, force=True) as staged:
+                run = run_method(log, staged, m, common)
+            rows.append(run.row)
+            runs[m] = run.results
+    first = runs[methods[0]]
+    if not keep:
+        if not first["stream"]["truth"]:
+            problems.append(NO_TRUTH)
+        if first["score"]["association"] is None:
+            problems.append(NO_TRUE_IDS)
+    return {"log": log.name, "methods": methods, "rows": rows, "runs": runs,
+            "outputs": outputs, "stream": first["stream"], "status": status["status"],
+            "problems": problems}
+
+
+def replay_task(path: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``hil batch replay``: each method's SLAM output kept beside the result, and its scores
+    (those the log's truth allows)."""
+    return _slam_task(path, options, keep=True)
+
+
+def score_task(path: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``hil batch score``: each method's scores; a log without a true trajectory or true ids
+    fails (there is nothing to score against)."""
+    return _slam_task(path, options, keep=False)
+
+
+def _slam_columns() -> tuple[tuple[str, str], ...]:
+    from hil.slam_eval import ROW_COLUMNS
+
+    return ROW_COLUMNS
+
+
+register_task("replay", replay_task, columns=_slam_columns(), rows_key="rows",
+              writes_outputs=True, description="replay each log through SLAM (hil replay) "
+              "with each --da method; its output MCAPs and scores per method")
+register_task("score", score_task, columns=_slam_columns(), rows_key="rows",
+              description="score each log's SLAM run against its truth, per --da method "
+              "(association precision/recall, false pairings, duplicates, ATE, NEES, NIS)")
 
 
 # ---- finding logs and their results ------------------------------------------------------
@@ -372,23 +456,26 @@ def _dask_client(workers: int, scheduler: str | None, connect_timeout_s: float
                 dlog.setLevel(level)
 
 
-def _run_local(func: Task, todo: list[Path], options: dict[str, Any], progress: Progress
+OptionsFor = Callable[[Path], dict[str, Any]]
+
+
+def _run_local(func: Task, todo: list[Path], options: OptionsFor, progress: Progress
                ) -> Iterator[tuple[Path, dict[str, Any] | None, BaseException | None]]:
     def one(log: Path) -> tuple[Path, dict[str, Any] | None, BaseException | None]:
         try:
-            return log, func(str(log), options), None
+            return log, func(str(log), options(log)), None
         except Exception as exc:  # reported per log; the batch goes on
             return log, None, exc
 
     yield from progress((one(log) for log in todo), len(todo))
 
 
-def _run_dask(client: Any, func: Task, todo: list[Path], options: dict[str, Any],
+def _run_dask(client: Any, func: Task, todo: list[Path], options: OptionsFor,
               progress: Progress
               ) -> Iterator[tuple[Path, dict[str, Any] | None, BaseException | None]]:
     from distributed import as_completed
 
-    futures = {client.submit(func, str(log), options, pure=False, retries=0): log
+    futures = {client.submit(func, str(log), options(log), pure=False, retries=0): log
                for log in todo}
     try:
         for fut in progress(as_completed(futures), len(futures)):
@@ -451,6 +538,12 @@ def run_batch(
     where = "nothing to run" if not todo else "in this process" if not scheduler and \
         workers == 0 else (f"scheduler {scheduler}" if scheduler else
                            f"{workers} local worker process(es)")
+
+    def options_for(log: Path) -> dict[str, Any]:
+        if not kind.writes_outputs:
+            return opts
+        return dict(opts, _outputs=str(result_path(out, kind.name, log).with_suffix("")))
+
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
         done: Iterator[tuple[Path, dict[str, Any] | None, BaseException | None]]
@@ -458,9 +551,9 @@ def run_batch(
             done = iter(())
         elif scheduler or workers > 0:
             client = stack.enter_context(_dask_client(workers, scheduler, connect_timeout_s))
-            done = _run_dask(client, kind.func, todo, opts, prog)
+            done = _run_dask(client, kind.func, todo, options_for, prog)
         else:
-            done = _run_local(kind.func, todo, opts, prog)
+            done = _run_local(kind.func, todo, options_for, prog)
         for done_log, result, error in done:
             outcome, reason, record = classify(done_log, result, error)
             written = result_path(out, kind.name, done_log) if record else None
@@ -483,6 +576,7 @@ def run_batch(
     report = BatchReport(kind.name, out, rows, csv_path, md_path, wall, where)
     report.counts = {k: sum(1 for o in rows if o.outcome == k) for k in (OK, FAILED, ERROR)}
     _write_text(csv_path, summary_csv(kind, rows))
+    _write_text(out / f"{kind.name}_summary.json", summary_json(kind, rows))
     _write_text(md_path, summary_markdown(kind, report))
     return report
 
@@ -522,14 +616,38 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
+def _entries(kind: TaskKind, o: LogOutcome) -> list[dict[str, Any]]:
+    """The summary rows of one log: its result, or each of ``result[rows_key]`` (one empty
+    row when there are none, e.g. a log that failed)."""
+    res = o.result or {}
+    if kind.rows_key is None:
+        return [res]
+    return list(res.get(kind.rows_key) or ()) or [{}]
+
+
 def _table(kind: TaskKind, rows: list[LogOutcome]) -> tuple[list[str], list[list[str]]]:
     headers = ["log", "outcome", "reason", *(h for h, _ in kind.columns)]
     body = []
     for o in rows:
-        res = o.result or {}
-        body.append([str(o.log), o.outcome, o.reason,
-                     *(_cell(res.get(key)) for _, key in kind.columns)])
+        for res in _entries(kind, o):
+            body.append([str(o.log), o.outcome, o.reason,
+                         *(_cell(res.get(key)) for _, key in kind.columns)])
     return headers, body
+
+
+def summary_json(kind: TaskKind, rows: list[LogOutcome]) -> str:
+    """The summary table as JSON: a list of objects with ``log``, ``outcome``, ``reason`` and
+    the columns' keys (numbers as numbers; NaN as null)."""
+    body = []
+    for o in rows:
+        for res in _entries(kind, o):
+            entry: dict[str, Any] = {"log": str(o.log), "outcome": o.outcome,
+                                     "reason": o.reason or None}
+            entry.update({key: res.get(key) for _, key in kind.columns})
+            body.append(entry)
+    return json.dumps(_finite({"hil_batch": RESULT_FORMAT, "kind": kind.name,
+                               "columns": [{"header": h, "key": k} for h, k in kind.columns],
+                               "rows": body}), indent=2, allow_nan=False) + "\n"
 
 
 def summary_csv(kind: TaskKind, rows: list[LogOutcome]) -> str:

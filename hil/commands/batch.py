@@ -48,12 +48,25 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     info.add_argument("--require", metavar="TOPIC[,TOPIC...]", default="",
                       help="topics every log must have messages on (else it failed)")
     info.set_defaults(func=run_batch_command)
-    for name, text in (("replay", "replay every log through SLAM (not available yet)"),
-                       ("score", "score every log's SLAM run (not available yet)")):
-        q = bsub.add_parser(name, help=text)
+    for name, text in (("replay", "replay every log through SLAM (hil replay), per --da "
+                                  "method; keeps each output MCAP"),
+                       ("score", "score every log's SLAM run against its truth, per --da "
+                                 "method (a log without truth fails)")):
+        q = bsub.add_parser(name, help=text, description=text + ". One row per log and "
+                            "method in the summary.")
         _common(q)
         q.add_argument("--da", metavar="METHOD[,METHOD...]", default="lsda",
-                       help="association methods (known, nn, jcbb, lsda)")
+                       help="association method variants, run one after the other per log "
+                       "(known, nn, jcbb, lsda; default lsda)")
+        q.add_argument("--max-range-m", type=finite_float(above=0.0), default=None,
+                       help="the sensor's range in m (as hil replay; default none)")
+        q.add_argument("--fov-deg", type=finite_float(above=0.0), default=None,
+                       help="the sensor's field of view in degrees (as hil replay; default "
+                       "360)")
+        q.add_argument("--manage", action="store_true",
+                       help="landmark management (as hil replay; default off)")
+        q.add_argument("--reorder-window-s", type=finite_float(at_least=0.0), default=None,
+                       help="stamp reorder window (as hil replay; default 1 s)")
         q.set_defaults(func=run_batch_command)
 
 
@@ -64,19 +77,28 @@ def _split(text: str) -> list[str]:
 def task_options(args: argparse.Namespace) -> dict[str, Any]:
     if args.batch_command == "info":
         return {"require": _split(args.require)}
-    return {"da": _split(args.da)}
+    from hil.slam_eval import parse_methods
+
+    opts: dict[str, Any] = {"da": parse_methods(args.da)}
+    for key in ("max_range_m", "fov_deg", "reorder_window_s"):
+        if getattr(args, key) is not None:
+            opts[key] = getattr(args, key)
+    if args.manage:
+        opts["management"] = True
+    return opts
 
 
 def run_batch_command(args: argparse.Namespace) -> int:
     from hil import batch
 
     batch.task_kind(args.batch_command)  # an unavailable kind: one line, before any work
+    options = task_options(args)  # an unknown method: one line, before any work
     if args.scheduler:
         from hil.commands.eval import check_scheduler
 
         check_scheduler(args.scheduler, args.connect_timeout_s)
     rep = batch.run_batch(args.batch_command, args.patterns, args.out,
-                          options=task_options(args), workers=args.workers,
+                          options=options, workers=args.workers,
                           scheduler=args.scheduler, connect_timeout_s=args.connect_timeout_s,
                           force=args.force)
     c = rep.counts
@@ -87,7 +109,7 @@ def run_batch_command(args: argparse.Namespace) -> int:
     for o in rep.logs:
         if o.outcome != batch.OK:
             print(f"  {o.outcome}: {o.log}: {o.reason}")
-    print(f"wrote {rep.summary_csv}, {rep.summary_md}")
+    print(f"wrote {rep.summary_csv}, {rep.summary_csv.with_suffix('.json')}, {rep.summary_md}")
     sys.stdout.flush()
     if rep.failed:
         print(f"hil: error: {rep.failed} of {len(rep.logs)} logs did not succeed (see "

@@ -115,6 +115,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                      help="output .mcap file (the Foxglove layout is written beside it)")
     add_force_argument(run)
     run.set_defaults(func=run_run_command)
+    from hil.commands.eval_dataset import register_dataset
+
+    register_dataset(evsub)
 
 
 def run_run_command(args: argparse.Namespace) -> int:

@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "printed")
     m.add_argument("--odometry-window-s", type=finite_float(above=0.0), metavar="S",
                    default=None, help="window of the odometry noise estimate (default 1 s)")
+    m.add_argument("--duration-s", type=finite_float(above=0.0), metavar="S", default=None,
+                   help="write only the first S seconds (the noise is still estimated over "
+                   "the whole recording; default: all)")
     add_force_argument(m)
     m.set_defaults(func=run_mrclam)
 
@@ -55,7 +58,8 @@ def run_mrclam(args: argparse.Namespace) -> int:
     window = args.odometry_window_s or mrclam.DEFAULT_ODOMETRY_WINDOW_S
     with atomic_output(args.output, force=args.force, inputs=files.all) as tmp:
         rep = mrclam.import_mrclam(args.directory, args.robot, tmp,
-                                   skip_bad_lines=args.skip_bad_lines, odometry_window_s=window)
+                                   skip_bad_lines=args.skip_bad_lines, odometry_window_s=window,
+                                   duration_s=args.duration_s)
     size = args.output.stat().st_size
     out = sys.stdout
     out.write(f"hil import mrclam: {rep.dataset} robot {rep.robot} -> {args.output} "

@@ -796,14 +796,19 @@ def import_mrclam(
     *,
     skip_bad_lines: bool = False,
     odometry_window_s: float = DEFAULT_ODOMETRY_WINDOW_S,
+    duration_s: float | None = None,
 ) -> ImportReport:
     """Read, check and estimate the noise of one robot of an MRCLAM dataset, then write the log
-    to ``output`` (a new file: :class:`logs.Recorder` in offline mode, byte-reproducible)."""
+    to ``output`` (a new file: :class:`logs.Recorder` in offline mode, byte-reproducible).
+    ``duration_s``: write only the first ``duration_s`` seconds (from the earliest time of the
+    three files); the noise model is still estimated over the whole recording."""
     from logs import Recorder
 
     data = read_mrclam(directory, robot, skip_bad_lines=skip_bad_lines)
     mnoise = estimate_measurement_noise(data)
     onoise = estimate_odometry_noise(data, odometry_window_s)
+    if duration_s is not None:
+        data = first_seconds(data, duration_s)
     n_scans = int(np.unique(data.meas_t_ns).size)
     counts = {"/groundtruth/landmarks": 1, POINTS_TOPIC: 1,
               "/groundtruth/pose": int(data.gt_t_ns.size),
@@ -814,6 +819,7 @@ def import_mrclam(
     start = int(min(data.odo_t_ns[0], data.gt_t_ns[0], data.meas_t_ns[0]))
     end = int(max(data.odo_t_ns[-1], data.gt_t_ns[-1], data.meas_t_ns[-1]))
     meta = _metadata(data, mnoise, onoise, counts, moving_by_subject)
+    meta["mrclam.duration_s"] = "all" if duration_s is None else repr(float(duration_s))
 
     def tagged(topic: str, it: Iterator[tuple[int, Any]]) -> Iterator[tuple[int, int, str, Any]]:
         rank = TOPIC_ORDER.index(topic)
@@ -838,6 +844,31 @@ def import_mrclam(
         start_ns=start, end_ns=end, truth_start_ns=int(data.gt_t_ns[0]),
         truth_end_ns=int(data.gt_t_ns[-1]), measurement_noise=mnoise, odometry_noise=onoise,
         skipped=list(data.skipped), metadata=meta)
+
+
+def first_seconds(data: MrclamData, duration_s: float) -> MrclamData:
+    """The rows of ``data`` before ``start + duration_s`` (start: the earliest time of the three
+    files); :class:`DatasetError` when the cut leaves no odometry interval, truth or
+    measurement."""
+    import dataclasses
+
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise DatasetError(f"duration {duration_s!r} s: must be a positive number of seconds")
+    start = int(min(data.odo_t_ns[0], data.gt_t_ns[0], data.meas_t_ns[0]))
+    end = start + int(round(duration_s * 1e9))
+    odo, gt, meas = data.odo_t_ns < end, data.gt_t_ns < end, data.meas_t_ns < end
+    if odo.sum() < 2 or not gt.any() or not meas.any():
+        raise DatasetError(f"{data.files.directory}: robot {data.files.robot}: the first "
+                           f"{duration_s:g} s hold {int(odo.sum())} odometry lines, "
+                           f"{int(gt.sum())} true poses and {int(meas.sum())} measurements "
+                           "(at least 2, 1 and 1 are needed)")
+    return dataclasses.replace(
+        data, odo_t_ns=data.odo_t_ns[odo], odo_v_mps=data.odo_v_mps[odo],
+        odo_omega_radps=data.odo_omega_radps[odo], gt_t_ns=data.gt_t_ns[gt],
+        gt_x_m=data.gt_x_m[gt], gt_y_m=data.gt_y_m[gt], gt_theta_rad=data.gt_theta_rad[gt],
+        meas_t_ns=data.meas_t_ns[meas], meas_barcode=data.meas_barcode[meas],
+        meas_subject=data.meas_subject[meas], meas_range_m=data.meas_range_m[meas],
+        meas_bearing_rad=data.meas_bearing_rad[meas], meas_lines=data.meas_lines[meas])
 
 
 def read_import_metadata(path: str | Path) -> dict[str, str]:

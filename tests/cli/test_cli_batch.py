@@ -1,6 +1,6 @@
 """hil batch: good, truncated and wrong logs in one batch; reruns skip what is up to date;
 --force redoes; Dask (a LocalCluster and an existing scheduler) gives what the in-process run
-gives; unavailable task kinds are one line."""
+gives; unavailable task kinds are one line (replay and score: test_cli_batch_slam.py)."""
 
 from __future__ import annotations
 
@@ -209,13 +209,16 @@ def test_unreachable_scheduler_is_one_line(logs_dir: Path, tmp_path: Path,
 
 
 # ---- refusals -------------------------------------------------------------------------------
-@pytest.mark.parametrize("kind", ["replay", "score"])
-def test_replay_and_score_are_not_available_yet(kind: str, logs_dir: Path, tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["batch", kind, str(logs_dir), "--da", "lsda", "-o", str(tmp_path / "o")]) == 2
-    assert capsys.readouterr().err.strip().splitlines() == [
-        f"hil: error: hil batch {kind}: not available in this build yet (it needs the SLAM "
-        "runner, hil replay)"]
+def test_an_unavailable_kind_is_one_line(logs_dir: Path, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    batch.register_task("later", None, columns=(), description="a kind to come",
+                        unavailable="it needs something")
+    try:
+        with pytest.raises(batch.BatchError, match=r"^hil batch later: not available in this "
+                           r"build yet \(it needs something\)$"):
+            batch.run_batch("later", [str(logs_dir)], tmp_path / "o", workers=0)
+    finally:
+        del batch.TASKS["later"]
     assert not (tmp_path / "o").exists()
 
 

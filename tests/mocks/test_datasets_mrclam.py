@@ -441,3 +441,42 @@ def test_dataset6_figures_in_the_docs(robot: int, figures: tuple[float, ...], sh
     assert mn.bearing_rad.sigma == pytest.approx(b_sig, rel=1e-3)
     assert on.rates[0] == pytest.approx(qx, rel=1e-3)
     assert on.rates[2] == pytest.approx(qt, rel=1e-3)
+
+
+# ---- the first seconds only ------------------------------------------------------------------
+def test_duration_keeps_the_first_seconds_with_the_whole_noise_model(
+        syn_log: tuple[Path, m.ImportReport], syn_dir: Path, tmp_path: Path) -> None:
+    _, whole = syn_log
+    out = tmp_path / "cut.mcap"
+    rep = m.import_mrclam(syn_dir, 1, out, duration_s=20.0)
+    assert rep.start_ns == whole.start_ns
+    assert rep.end_ns < whole.start_ns + 20_000_000_000 <= rep.end_ns + 10_000_000
+    # the noise model is that of the whole recording
+    assert rep.measurement_noise == whole.measurement_noise
+    assert rep.odometry_noise == whole.odometry_noise
+    assert rep.metadata["mrclam.duration_s"] == "20.0"
+    assert whole.metadata["mrclam.duration_s"] == "all"
+    stamps: dict[str, list[int]] = {}
+    with read_messages(out) as stream:
+        for rec in stream:
+            stamps.setdefault(rec.topic, []).append(rec.log_time_ns)
+    assert {t: len(v) for t, v in stamps.items()} == {
+        k: v for k, v in rep.counts.items()}
+    assert max(max(v) for v in stamps.values()) < whole.start_ns + 20_000_000_000
+    data = m.read_mrclam(syn_dir, 1)
+    end = whole.start_ns + 20_000_000_000
+    assert rep.counts["/odometry/wheels"] == int((data.odo_t_ns < end).sum()) - 1 > 1500
+    assert rep.counts["/perception/landmarks"] == np.unique(data.meas_t_ns[
+        data.meas_t_ns < end]).size
+    assert rep.counts["/odometry/wheels"] < whole.counts["/odometry/wheels"]
+
+
+@pytest.mark.parametrize(("duration_s", "text"), [
+    (0.0, "must be a positive number of seconds"),
+    (0.005, "robot 1: the first 0.005 s hold 0 odometry lines, 1 true poses and 0 "
+            "measurements (at least 2, 1 and 1 are needed)")])
+def test_too_short_a_duration_is_one_error(duration_s: float, text: str, syn_dir: Path,
+                                           tmp_path: Path) -> None:
+    with pytest.raises(m.DatasetError, match=re.escape(text)):
+        m.import_mrclam(syn_dir, 1, tmp_path / "x.mcap", duration_s=duration_s)
+    assert not (tmp_path / "x.mcap").exists()
