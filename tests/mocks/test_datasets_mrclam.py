@@ -480,3 +480,19 @@ def test_too_short_a_duration_is_one_error(duration_s: float, text: str, syn_dir
     with pytest.raises(m.DatasetError, match=re.escape(text)):
         m.import_mrclam(syn_dir, 1, tmp_path / "x.mcap", duration_s=duration_s)
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_cli_duration(syn_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "d.mcap"
+    assert main(["import", "mrclam", str(syn_dir), "--robot", "1", "--duration-s", "10",
+                 "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    wheels = re.search(r"\n  /odometry/wheels +(\d+)  ", text)
+    assert wheels and 900 < int(wheels[1]) < 1000
+    assert m.read_import_metadata(out)["mrclam.duration_s"] == "10.0"
+    with pytest.raises(SystemExit) as exc:  # argparse: a usage error
+        main(["import", "mrclam", str(syn_dir), "--robot", "1", "--duration-s", "0",
+              "-o", str(tmp_path / "z.mcap")])
+    assert exc.value.code == 2
+    assert "argument --duration-s: must be > 0, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "z.mcap").exists()
