@@ -19,7 +19,6 @@ from hil_mocks.datasets import synthetic as sy
 from logs import Recorder
 from logs.schemas import LandmarkObservation, LandmarkObservations, PtzState, WheelOdometry
 
-DATASET6 = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "mrclam" / "Dataset6"
 T0 = 1_700_000_000_000_000_000
 
 
@@ -196,11 +195,10 @@ def test_bad_methods_are_one_line_before_any_work(da: str, text: str, logs_dir: 
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.skipif(not DATASET6.is_dir(), reason="../shared/data/mrclam/Dataset6 not here")
-def test_real_mrclam_import_scores(tmp_path: Path) -> None:
+def test_real_mrclam_import_scores(shared_data: Path, tmp_path: Path) -> None:
     """MRCLAM Dataset6 robot 2, its first 60 s: known is exact; lsda's row is the replay's."""
     log = tmp_path / "r2.mcap"
-    mrclam.import_mrclam(DATASET6, 2, log, duration_s=60.0)
+    mrclam.import_mrclam(shared_data / "mrclam" / "Dataset6", 2, log, duration_s=60.0)
     rep = batch.run_batch("score", [str(log)], tmp_path / "o",
                           options={"da": ["known", "lsda"]}, workers=0,
                           progress=lambda items, total: items)

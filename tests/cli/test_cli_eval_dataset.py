@@ -16,8 +16,6 @@ from hil.slam_eval import run_method
 from hil_mocks.datasets import mrclam
 from hil_mocks.datasets import synthetic as sy
 
-DATASET6 = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "mrclam" / "Dataset6"
-
 
 @pytest.fixture(scope="module")
 def syn_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -87,14 +85,14 @@ MEASURED = {1: (308, 106), 2: (320, 433)}
 PRECISION_TOLERANCE = 0.05
 
 
-@pytest.mark.skipif(not DATASET6.is_dir(), reason="../shared/data/mrclam/Dataset6 not here")
 @pytest.mark.parametrize("robot", [1, 2])
-def test_lsda_precision_first_300_s(robot: int, tmp_path: Path) -> None:
+def test_lsda_precision_first_300_s(robot: int, shared_data: Path, tmp_path: Path) -> None:
     """LSDA's per-post precision is far below 0.99 on MRCLAM (measured 0.744 and 0.425), and
     every false pairing is with another post of the same cluster (posts 0.15 to 0.36 m apart,
     clusters 1.72 m or more apart): the cluster precision is at least 0.99 (measured 1.0)."""
     log = tmp_path / "r.mcap"
-    mrclam.import_mrclam(DATASET6, robot, log, skip_bad_lines=True, duration_s=300.0)
+    mrclam.import_mrclam(shared_data / "mrclam" / "Dataset6", robot, log, skip_bad_lines=True,
+                         duration_s=300.0)
     row = run_method(log, tmp_path / "out.mcap", "lsda", {}).row
     tp, fp = MEASURED[robot]
     assert row["precision"] == pytest.approx(tp / (tp + fp), abs=PRECISION_TOLERANCE)
