@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "printed")
     m.add_argument("--odometry-window-s", type=finite_float(above=0.0), metavar="S",
                    default=None, help="window of the odometry noise estimate (default 1 s)")
+    m.add_argument("--unknown-barcodes", choices=("error", "unlabelled"), default="error",
+                   help="a measurement of a barcode not in Barcodes.dat: a bad line (error, "
+                   "the default; see --skip-bad-lines) or kept as an observation without a "
+                   "true id (unlabelled: not scored, counted)")
     m.add_argument("--duration-s", type=finite_float(above=0.0), metavar="S", default=None,
                    help="write only the first S seconds (the noise is still estimated over "
                    "the whole recording; default: all)")
@@ -59,19 +63,20 @@ def run_mrclam(args: argparse.Namespace) -> int:
     with atomic_output(args.output, force=args.force, inputs=files.all) as tmp:
         rep = mrclam.import_mrclam(args.directory, args.robot, tmp,
                                    skip_bad_lines=args.skip_bad_lines, odometry_window_s=window,
-                                   duration_s=args.duration_s)
+                                   duration_s=args.duration_s,
+                                   unknown_barcodes=args.unknown_barcodes)
     size = args.output.stat().st_size
     out = sys.stdout
     out.write(f"hil import mrclam: {rep.dataset} robot {rep.robot} -> {args.output} "
               f"({size / 1e6:.1f} MB)\n")
-    landmark_obs = rep.observations - rep.moving
+    landmark_obs = rep.observations - rep.moving - rep.unlabelled
     notes = {
         "/groundtruth/landmarks": f"{rep.landmarks} landmarks",
         "/odometry/wheels": "one per odometry line after the first",
         "/perception/landmarks": f"{rep.observations} observations: {landmark_obs} of landmarks, "
         f"{rep.moving} moving ("
         + (", ".join(f"robot {s}: {n}" for s, n in rep.moving_by_subject.items()) or "none")
-        + ")",
+        + ")" + (f", {rep.unlabelled} unlabelled (unknown barcodes)" if rep.unlabelled else ""),
     }
     for topic, n in rep.counts.items():
         note = f"  {notes[topic]}" if topic in notes else ""

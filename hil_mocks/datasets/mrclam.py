@@ -71,6 +71,12 @@ MIN_MEASUREMENT_RESIDUALS = 20
 MIN_ODOMETRY_WINDOWS = 10
 #: at most this many skipped lines are listed one by one in the metadata (all are counted)
 MAX_LISTED_SKIPS = 1000
+#: what a measurement of a barcode not in Barcodes.dat becomes: a bad line (``error``: it stops
+#: the import, or is skipped and counted with skip_bad_lines) or an unlabelled observation
+#: (``unlabelled``: no true id, not moving, counted as ``observations.unlabelled``)
+UNKNOWN_BARCODE_POLICIES = ("error", "unlabelled")
+#: the subject of an unlabelled measurement
+UNLABELLED = -1
 SKIP_HINT = " (--skip-bad-lines skips and counts such lines)"
 ODOMETRY_CONVENTION = ("message k (stamp t[k]) holds line k-1's (v, omega), applied over "
                        "(t[k-1], t[k]]; the increment is that arc, integrated exactly")
@@ -305,6 +311,11 @@ class MrclamData:
     def meas_moving(self) -> np.ndarray:
         return np.isin(self.meas_subject, list(ROBOT_SUBJECTS))
 
+    @property
+    def meas_unlabelled(self) -> np.ndarray:
+        """Measurements of barcodes not in Barcodes.dat, kept (``unknown_barcodes``)."""
+        return self.meas_subject == UNLABELLED
+
 
 def _parse_barcodes(path: Path) -> dict[int, int]:
     rows = _scan(path, ("subject", "barcode"),
@@ -344,9 +355,13 @@ def _parse_landmarks(path: Path) -> dict[int, Landmark]:
     return dict(sorted(out.items()))
 
 
-def read_mrclam(directory: str | Path, robot: int, *, skip_bad_lines: bool = False
-                ) -> MrclamData:
-    """Read and check one robot of an MRCLAM dataset directory (nothing is written)."""
+def read_mrclam(directory: str | Path, robot: int, *, skip_bad_lines: bool = False,
+                unknown_barcodes: str = "error") -> MrclamData:
+    """Read and check one robot of an MRCLAM dataset directory (nothing is written).
+    ``unknown_barcodes``: one of :data:`UNKNOWN_BARCODE_POLICIES`."""
+    if unknown_barcodes not in UNKNOWN_BARCODE_POLICIES:
+        raise ValueError(f"unknown_barcodes={unknown_barcodes!r}: one of "
+                         f"{', '.join(UNKNOWN_BARCODE_POLICIES)}")
     files = find_files(directory, robot)
     barcode_subject = _parse_barcodes(files.barcodes)
     landmarks = _parse_landmarks(files.landmarks)
@@ -372,9 +387,11 @@ def read_mrclam(directory: str | Path, robot: int, *, skip_bad_lines: bool = Fal
         t = time_ns(f[0])
         barcode = _int(f[1], "barcode")
         subject = barcode_subject.get(barcode)
+        if subject is None and unknown_barcodes == "unlabelled":
+            subject = UNLABELLED
         if subject is None:
             raise _Bad(f"unknown barcode {barcode} (not in {BARCODES_FILE})")
-        if subject not in landmarks and subject not in ROBOT_SUBJECTS:
+        if subject != UNLABELLED and subject not in landmarks and subject not in ROBOT_SUBJECTS:
             raise _Bad(f"barcode {barcode} is subject {subject}: neither a robot (1-5) nor a "
                        f"landmark of {LANDMARKS_FILE}")
         r = _float(f[2], "range")
@@ -512,7 +529,7 @@ def measurement_residuals(data: MrclamData) -> tuple[np.ndarray, np.ndarray, np.
 def estimate_measurement_noise(data: MrclamData) -> MeasurementNoise:
     er, eb, use = measurement_residuals(data)
     moving = int(np.count_nonzero(data.meas_moving))
-    landmark = data.meas_subject.size - moving
+    landmark = int(np.count_nonzero(np.isin(data.meas_subject, list(data.landmarks))))
     used = int(np.count_nonzero(use))
     if used < MIN_MEASUREMENT_RESIDUALS:
         raise NoiseEstimateError(
@@ -618,6 +635,8 @@ def _odometry_messages(data: MrclamData, noise: OdometryNoise) -> Iterator[tuple
 
 
 def observation_label(barcode: int, subject: int) -> str:
+    if subject == UNLABELLED:
+        return f"barcode {barcode} (unknown)"
     if subject in ROBOT_SUBJECTS:
         return f"robot {subject} (barcode {barcode})"
     return f"barcode {barcode}"
@@ -641,7 +660,8 @@ def _observation_messages(data: MrclamData, noise: MeasurementNoise
             obs.append(LandmarkObservation(
                 range_m=float(data.meas_range_m[k]), bearing_rad=float(data.meas_bearing_rad[k]),
                 covariance=cov, label=observation_label(int(data.meas_barcode[k]), subject),
-                true_id=subject, moving=subject in ROBOT_SUBJECTS))
+                true_id=None if subject == UNLABELLED else subject,
+                moving=subject in ROBOT_SUBJECTS))
         stamp = int(t[i])
         yield stamp, LandmarkObservations(stamp_ns=stamp, observations=tuple(obs))
         i = j
@@ -727,6 +747,7 @@ class ImportReport:
     odometry_noise: OdometryNoise
     skipped: list[SkippedLine]
     metadata: dict[str, str]
+    unlabelled: int = 0
 
     @property
     def moving(self) -> int:
@@ -763,6 +784,7 @@ def _metadata(data: MrclamData, mn: MeasurementNoise, on: OdometryNoise, counts:
         meta[f"count.{topic}"] = str(n)
     meta["observations.total"] = str(data.meas_subject.size)
     meta["observations.moving"] = str(sum(moving_by_subject.values()))
+    meta["observations.unlabelled"] = str(int(np.count_nonzero(data.meas_unlabelled)))
     meta["observations.moving_by_subject"] = ",".join(
         f"{s}:{n}" for s, n in sorted(moving_by_subject.items()))
     meta["contract.moving"] = MOVING_CONTRACT
@@ -797,14 +819,18 @@ def import_mrclam(
     skip_bad_lines: bool = False,
     odometry_window_s: float = DEFAULT_ODOMETRY_WINDOW_S,
     duration_s: float | None = None,
+    unknown_barcodes: str = "error",
 ) -> ImportReport:
     """Read, check and estimate the noise of one robot of an MRCLAM dataset, then write the log
     to ``output`` (a new file: :class:`logs.Recorder` in offline mode, byte-reproducible).
     ``duration_s``: write only the first ``duration_s`` seconds (from the earliest time of the
-    three files); the noise model is still estimated over the whole recording."""
+    three files); the noise model is still estimated over the whole recording.
+    ``unknown_barcodes="unlabelled"`` keeps a measurement of a barcode not in Barcodes.dat as
+    an observation without a true id (counted; default: a bad line)."""
     from logs import Recorder
 
-    data = read_mrclam(directory, robot, skip_bad_lines=skip_bad_lines)
+    data = read_mrclam(directory, robot, skip_bad_lines=skip_bad_lines,
+                       unknown_barcodes=unknown_barcodes)
     mnoise = estimate_measurement_noise(data)
     onoise = estimate_odometry_noise(data, odometry_window_s)
     if duration_s is not None:
@@ -843,7 +869,8 @@ def import_mrclam(
         moving_by_subject=moving_by_subject,
         start_ns=start, end_ns=end, truth_start_ns=int(data.gt_t_ns[0]),
         truth_end_ns=int(data.gt_t_ns[-1]), measurement_noise=mnoise, odometry_noise=onoise,
-        skipped=list(data.skipped), metadata=meta)
+        skipped=list(data.skipped), metadata=meta,
+        unlabelled=int(np.count_nonzero(data.meas_unlabelled)))
 
 
 def first_seconds(data: MrclamData, duration_s: float) -> MrclamData:

@@ -496,3 +496,27 @@ def test_cli_duration(syn_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     assert exc.value.code == 2
     assert "argument --duration-s: must be > 0, got 0" in capsys.readouterr().err
     assert not (tmp_path / "z.mcap").exists()
+
+
+def test_unknown_barcode_kept_unlabelled(syn_dir: Path, tmp_path: Path) -> None:
+    """--unknown-barcodes unlabelled: the measurement stays, without a true id, counted; the
+    noise model does not use it; by default the same line is an error."""
+    meas = syn_dir / "Robot1_Measurement.dat"
+    no = HEADER_LINES + 5
+    fields = _line(meas, no).split()
+    before = m.read_mrclam(syn_dir, 1)
+    _replace_line(meas, no, " ".join([fields[0], "99", *fields[2:]]))
+    with pytest.raises(m.DatasetLineError, match=f":{no}: unknown barcode 99"):
+        m.import_mrclam(syn_dir, 1, tmp_path / "strict.mcap")
+    out = tmp_path / "u.mcap"
+    rep = m.import_mrclam(syn_dir, 1, out, unknown_barcodes="unlabelled")
+    assert (rep.unlabelled, rep.observations) == (1, before.meas_subject.size)
+    assert rep.metadata["observations.unlabelled"] == "1"
+    assert rep.measurement_noise.range_m.n == m.estimate_measurement_noise(
+        before).range_m.n - (0 if before.meas_moving[no - HEADER_LINES - 1] else 1)
+    seen = []
+    with read_messages(out, topics=["/perception/landmarks"]) as stream:
+        for rec in stream:
+            seen += [o for o in rec.decode().observations if o.label == "barcode 99 (unknown)"]
+    assert len(seen) == 1 and seen[0].true_id is None and not seen[0].moving
+    assert seen[0].range_m == pytest.approx(float(fields[2]))
