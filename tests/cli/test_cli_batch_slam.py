@@ -196,9 +196,10 @@ def test_bad_methods_are_one_line_before_any_work(da: str, text: str, logs_dir: 
 
 
 def test_real_mrclam_import_scores(shared_data: Path, tmp_path: Path) -> None:
-    """MRCLAM Dataset6 robot 2, its first 60 s: known is exact; lsda's row is the replay's."""
-    log = tmp_path / "r2.mcap"
-    mrclam.import_mrclam(shared_data / "mrclam" / "Dataset6", 2, log, duration_s=60.0)
+    """MRCLAM Dataset6 robot 1, its first 60 s: known is exact; lsda's row is the replay's."""
+    log = tmp_path / "r1.mcap"
+    mrclam.import_mrclam(shared_data / "mrclam" / "Dataset6", 1, log, skip_bad_lines=True,
+                         duration_s=60.0)
     rep = batch.run_batch("score", [str(log)], tmp_path / "o",
                           options={"da": ["known", "lsda"]}, workers=0,
                           progress=lambda items, total: items)
@@ -208,7 +209,8 @@ def test_real_mrclam_import_scores(shared_data: Path, tmp_path: Path) -> None:
     known, lsda = res["rows"]
     assert (known["fp"], known["false_new"], known["duplicates"], known["precision"]) == (
         0, 0, 0, 1.0)
-    assert known["observations"] == lsda["observations"] > 100
-    assert known["excluded_moving"] > 0  # the other robots: left out, counted
+    # 184 measurements in the first 60 s, 31 of them of the other robots: left out, counted
+    assert known["observations"] == lsda["observations"] == 153
+    assert known["excluded_moving"] == lsda["excluded_moving"] == 31
     direct = run_method(log, tmp_path / "direct.mcap", "lsda", {})
     assert lsda == direct.row
