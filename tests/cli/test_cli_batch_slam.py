@@ -78,7 +78,8 @@ def test_score_lists_every_log_and_method_with_its_reason(scored: batch.BatchRep
     assert by_log["cut.mcap"].reason.startswith("truncated; stopped at byte ")
     assert by_log["cut.mcap"].reason.endswith("(the scores are of the messages before it)")
     assert by_log["text.mcap"].reason.startswith("not an MCAP file")
-    assert by_log["ptz.mcap"].reason.startswith("no /odometry/wheels or /perception/landmarks")
+    ptz = by_log["ptz.mcap"].reason  # hil replay's one line (its wording is replay's)
+    assert ptz.startswith("no /odometry/wheels") and "/perception/landmarks" in ptz
     rows = _csv_rows(scored.summary_csv)
     # one row per method of a replayed log, one row for a log that did not replay
     assert [(Path(r["log"]).name, r["method"]) for r in rows] == [
