@@ -441,3 +441,82 @@ def test_dataset6_figures_in_the_docs(robot: int, figures: tuple[float, ...], sh
     assert mn.bearing_rad.sigma == pytest.approx(b_sig, rel=1e-3)
     assert on.rates[0] == pytest.approx(qx, rel=1e-3)
     assert on.rates[2] == pytest.approx(qt, rel=1e-3)
+
+
+# ---- the first seconds only ------------------------------------------------------------------
+def test_duration_keeps_the_first_seconds_with_the_whole_noise_model(
+        syn_log: tuple[Path, m.ImportReport], syn_dir: Path, tmp_path: Path) -> None:
+    _, whole = syn_log
+    out = tmp_path / "cut.mcap"
+    rep = m.import_mrclam(syn_dir, 1, out, duration_s=20.0)
+    assert rep.start_ns == whole.start_ns
+    assert rep.end_ns < whole.start_ns + 20_000_000_000 <= rep.end_ns + 10_000_000
+    # the noise model is that of the whole recording
+    assert rep.measurement_noise == whole.measurement_noise
+    assert rep.odometry_noise == whole.odometry_noise
+    assert rep.metadata["mrclam.duration_s"] == "20.0"
+    assert whole.metadata["mrclam.duration_s"] == "all"
+    stamps: dict[str, list[int]] = {}
+    with read_messages(out) as stream:
+        for rec in stream:
+            stamps.setdefault(rec.topic, []).append(rec.log_time_ns)
+    assert {t: len(v) for t, v in stamps.items()} == {
+        k: v for k, v in rep.counts.items()}
+    assert max(max(v) for v in stamps.values()) < whole.start_ns + 20_000_000_000
+    data = m.read_mrclam(syn_dir, 1)
+    end = whole.start_ns + 20_000_000_000
+    assert rep.counts["/odometry/wheels"] == int((data.odo_t_ns < end).sum()) - 1 > 1500
+    assert rep.counts["/perception/landmarks"] == np.unique(data.meas_t_ns[
+        data.meas_t_ns < end]).size
+    assert rep.counts["/odometry/wheels"] < whole.counts["/odometry/wheels"]
+
+
+@pytest.mark.parametrize(("duration_s", "text"), [
+    (0.0, "must be a positive number of seconds"),
+    (0.005, "robot 1: the first 0.005 s hold 0 odometry lines, 1 true poses and 0 "
+            "measurements (at least 2, 1 and 1 are needed)")])
+def test_too_short_a_duration_is_one_error(duration_s: float, text: str, syn_dir: Path,
+                                           tmp_path: Path) -> None:
+    with pytest.raises(m.DatasetError, match=re.escape(text)):
+        m.import_mrclam(syn_dir, 1, tmp_path / "x.mcap", duration_s=duration_s)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_cli_duration(syn_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "d.mcap"
+    assert main(["import", "mrclam", str(syn_dir), "--robot", "1", "--duration-s", "10",
+                 "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    wheels = re.search(r"\n  /odometry/wheels +(\d+)  ", text)
+    assert wheels and 900 < int(wheels[1]) < 1000
+    assert m.read_import_metadata(out)["mrclam.duration_s"] == "10.0"
+    with pytest.raises(SystemExit) as exc:  # argparse: a usage error
+        main(["import", "mrclam", str(syn_dir), "--robot", "1", "--duration-s", "0",
+              "-o", str(tmp_path / "z.mcap")])
+    assert exc.value.code == 2
+    assert "argument --duration-s: must be > 0, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "z.mcap").exists()
+
+
+def test_unknown_barcode_kept_unlabelled(syn_dir: Path, tmp_path: Path) -> None:
+    """--unknown-barcodes unlabelled: the measurement stays, without a true id, counted; the
+    noise model does not use it; by default the same line is an error."""
+    meas = syn_dir / "Robot1_Measurement.dat"
+    no = HEADER_LINES + 5
+    fields = _line(meas, no).split()
+    before = m.read_mrclam(syn_dir, 1)
+    _replace_line(meas, no, " ".join([fields[0], "99", *fields[2:]]))
+    with pytest.raises(m.DatasetLineError, match=f":{no}: unknown barcode 99"):
+        m.import_mrclam(syn_dir, 1, tmp_path / "strict.mcap")
+    out = tmp_path / "u.mcap"
+    rep = m.import_mrclam(syn_dir, 1, out, unknown_barcodes="unlabelled")
+    assert (rep.unlabelled, rep.observations) == (1, before.meas_subject.size)
+    assert rep.metadata["observations.unlabelled"] == "1"
+    assert rep.measurement_noise.range_m.n == m.estimate_measurement_noise(
+        before).range_m.n - (0 if before.meas_moving[no - HEADER_LINES - 1] else 1)
+    seen = []
+    with read_messages(out, topics=["/perception/landmarks"]) as stream:
+        for rec in stream:
+            seen += [o for o in rec.decode().observations if o.label == "barcode 99 (unknown)"]
+    assert len(seen) == 1 and seen[0].true_id is None and not seen[0].moving
+    assert seen[0].range_m == pytest.approx(float(fields[2]))
