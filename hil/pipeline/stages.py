@@ -42,8 +42,6 @@ from __future__ import annotations
 import heapq
 import json
 import logging
-import math
-import time
 from collections import Counter, defaultdict, deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -51,34 +49,32 @@ from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 
-from drivers.camera.source import Frame, FrameDecodeError
+from drivers.camera.source import Frame
 from drivers.encoders import EncoderDriver, EncoderDriverConfig, OdometryEvent
-from drivers.errors import DriverError
 from drivers.ptz.driver import PtzDriver, PtzDriverConfig, PtzPosition
-from drivers.ptz.errors import PointingUnavailableError
 from drivers.ptz.history import PositionHistory, PtzSample
 from hil.devices.encoders import wheel_odometry
 from hil.devices.ptz import ptz_state
 from hil.head_sweep import COMMAND_TOPIC, SHUTDOWN, issue, parse_command
 from hil.pipeline import truth
+from hil.pipeline.frames import (  # noqa: F401 (re-exported: the constants' old home)
+    PAN_RESOLUTION_SIGMA_RAD,
+    POINTING_TIME_SIGMA_S,
+    FramePerception,
+    stamp,
+)
 from hil_mocks.camera_replay import McapFrameSource
 from hil_mocks.sim.ptz_replay import PtzReplayPort
 from hil_mocks.timebase import ManualTimebase
 from logs import LogRecord, read_messages
 from logs.errors import LogError
 from logs.reader import McapFile
-from logs.schemas import LandmarkObservation, LandmarkObservations, PtzState
+from logs.schemas import PtzState
 
 LOG = logging.getLogger(__name__)
 NS = 1_000_000_000
 DIAGNOSTICS_PERIOD_NS = NS
-#: the timing uncertainty of a polled head position (half a VISCA pan-tilt inquiry's round
-#: trip at 9600 baud: 16 bytes, 17 ms): adds |pan rate| x this to the pan's standard deviation
-POINTING_TIME_SIGMA_S = 0.0085
-#: the pan's own resolution: one unit of a Sony EVI-D70 (0.075 deg) / sqrt(12)
-PAN_RESOLUTION_SIGMA_RAD = math.radians(0.075) / math.sqrt(12)
 DEFAULT_GEOMETRY = {"wheel_radius_m": 0.05, "track_width_m": 0.30, "ticks_per_rev": 4096}
 ODOMETRY_TOPIC = "/odometry/wheels"
 PTZ_TOPIC = "/ptz/state"
@@ -102,15 +98,6 @@ class Decoded:
     message: Any
     log_time_ns: int
     publish_time_ns: int | None = None
-
-
-def _stamp() -> tuple[float, float]:
-    """(wall, this thread's CPU) seconds, for the per-stage times."""
-    return time.perf_counter(), time.thread_time()
-
-
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
 
 
 def log_topics(path: str | Path) -> set[str]:
@@ -286,38 +273,12 @@ class FieldReplay:
         self.cpu_s: dict[str, float] = defaultdict(float)
         self.counts: Counter[str] = Counter()
         self.duration_s = 0.0
-        #: per perceived frame: (stamp_ns, pan_rad, tilt_rad, zoom, pan_std_rad) it was given
-        self.frame_pointing: list[tuple[int, float, float, float, float]] = []
 
     # ------------------------------------------------------------------ set-up
-    def _perception(self, calibration: Any) -> None:
-        from perception import (
-            BlobExtractor,
-            BlobSettings,
-            CameraModel,
-            HeadMount,
-            MarkerExtractor,
-            MarkerSettings,
-        )
-
-        c = calibration
-        self._camera = CameraModel.from_fields(
-            width=c.width, height=c.height, distortion_model=c.distortion_model, D=list(c.d),
-            K=list(c.k), R=list(c.r), P=list(c.p or ()))
-        self._markers = MarkerExtractor(self._camera, MarkerSettings.from_mapping(
-            self.settings.markers))
-        self._blobs = (BlobExtractor(self._camera, BlobSettings.from_mapping(self.settings.blobs))
-                       if self.settings.blobs else None)
-        self._mount = HeadMount.from_mapping(self.settings.mount)
-        self._calibration: Any = calibration
-        self._zoomed: dict[float, Any] = {}
-
     def _open(self, tb: ManualTimebase) -> None:
         self.tb = tb
         self._out: list[tuple[int, int, Decoded]] = []
         self._seq = 0
-        self._truth_landmarks: dict[int, truth.LandmarkTruth] = {}
-        self._drawn: dict[int, Any] = {}
         self._commands: deque[tuple[int, str, dict[str, Any]]] = deque()
         self._pending: deque[_PendingFrame] = deque()
         self._held: Frame | None = None
@@ -326,17 +287,18 @@ class FieldReplay:
         self.ptz: PtzDriver | None = None
         self._ptz_done = False
         self._can_due = 0  # /can/rx records due so far
-        self._pan_speed_max_rad_s = math.radians(100.0)  # a log's head of unknown model
         self._ptz_due = False  # a recorded PTZ reply is due
         self._ptz_deadline: int | None = None  # the driver's, as of its last poll
         rate = float(self.settings.ptz.get("poll_rate_hz", 10.0)) or 10.0
         self._poll_period_ns = round(NS / rate)
         self.frames: McapFrameSource | None = None
-        self._history: PositionHistory | None = None
         self._bus: _KeptBus | None = None
         self._port: _KeptPort | None = None
-        self._calibration = None
         self._p = Counter[str]()  # perception counters
+        self._fp = FramePerception(
+            self.settings, poll_period_ns=self._poll_period_ns,
+            has_head=self.decode_ptz or PTZ_TOPIC in self.topics, labelled=bool(self.copied),
+            counters=self._p, add_time=self._add)
 
     def _first_time(self, topics: list[str]) -> int | None:
         with read_messages([self.path], topics=topics) as stream:
@@ -378,8 +340,8 @@ class FieldReplay:
 
         self.ptz = PtzDriver(None, self.tb, cfg, port_factory=factory, on_event=on_event,
                              label="replayed PTZ head", sleep=self._sleep)
-        self._history = self.ptz.history
-        self._pan_speed_max_rad_s = self.ptz.profile.pan.max_speed_rad_s
+        self._fp.history = self.ptz.history
+        self._fp.pan_speed_max_rad_s = self.ptz.profile.pan.max_speed_rad_s
         self.ptz.configure()
         self.ptz.activate()
         self._ptz_due = True  # polled at its opening, as live
@@ -398,7 +360,7 @@ class FieldReplay:
 
     # ------------------------------------------------------------------ output
     def _add(self, stage: str, t0: tuple[float, float]) -> None:
-        wall, cpu = _stamp()
+        wall, cpu = stamp()
         self.times_s[stage] += wall - t0[0]
         self.cpu_s[stage] += cpu - t0[1]
 
@@ -414,141 +376,18 @@ class FieldReplay:
             yield heapq.heappop(self._out)[2]
 
     # ------------------------------------------------------------------ perception
-    def _pointing(self, stamp_ns: int) -> tuple[float, float, float, float] | None:
-        """(pan, tilt, zoom, pan_std) at ``stamp_ns``, or None."""
-        hist = self._history
-        if hist is None:
-            if self.decode_ptz or PTZ_TOPIC in self.topics:
-                return None
-            return (0.0, 0.0, 1.0, 0.0)  # no head in this log: a fixed camera
-        try:
-            p = hist.at(stamp_ns)
-        except PointingUnavailableError:
-            return None
-        # the pan's uncertainty: the sample times' (|rate| x POINTING_TIME_SIGMA_S), the units'
-        # resolution, and linear interpolation across a change of speed (the head starting,
-        # stopping, turning back between two samples): a quarter of the second difference of
-        # the interpolated pan one poll period either side
-        rate = curvature = 0.0
-        step = self._poll_period_ns
-        before, after = hist.get(stamp_ns - step), hist.get(stamp_ns + step)
-        if before is not None and after is not None:
-            d1 = _wrap(after.pan_rad - p.pan_rad)
-            d0 = _wrap(p.pan_rad - before.pan_rad)
-            rate = (d0 + d1) / (2 * step / NS)
-            curvature = abs(d1 - d0) / 4
-        var = (rate * POINTING_TIME_SIGMA_S) ** 2 + PAN_RESOLUTION_SIGMA_RAD ** 2 \
-            + curvature ** 2
-        if p.kind == "extrapolated":
-            # past the samples the head may have started or stopped: as far as its top speed
-            # takes it in that time (conservative; the filter then barely uses the bearing)
-            self._p["extrapolated_pointing"] += 1
-            latest = hist.latest
-            past_ns = (stamp_ns - latest.stamp_ns if latest is not None and stamp_ns >
-                       latest.stamp_ns else hist.max_extrapolation_ns)  # (before the first)
-            var += (self._pan_speed_max_rad_s * past_ns / NS) ** 2
-        std = math.sqrt(var)
-        return p.pan_rad, p.tilt_rad, p.zoom_ratio, std
-
-    def _true_ids(self, stamp_ns: int, dets: list[Any]) -> list[int | None]:
-        drawn = self._drawn.pop(stamp_ns, None)
-        if drawn is None:
-            if self.copied:
-                self._p["frames_without_truth"] += 1
-            return [d.true_id if d.kind == "marker" else None for d in dets]
-        markers, posts = drawn
-        out: list[int | None] = []
-        for d in dets:
-            lid = -1
-            if d.kind == "marker":
-                for m in markers:
-                    if m.marker_id == d.true_id and m.dictionary == d.label:
-                        lid = m.landmark_id
-                        break
-            else:
-                cx, cy = (float(v) for v in np.asarray(d.image_points_px).mean(axis=0))
-                for p in posts:
-                    lm = self._truth_landmarks.get(p.landmark_id)
-                    x0, y0, x1, y1 = p.bbox_px
-                    if lm is not None and lm.kind == "blob" and lm.colour == d.label and \
-                            x0 - 2 <= cx <= x1 + 2 and y0 - 2 <= cy <= y1 + 2:
-                        lid = p.landmark_id
-                        break
-            if lid == -1:
-                self._p["unmatched_detections"] += 1
-            out.append(lid)
-        return out
-
     def _perceive(self, frame: Frame) -> None:
-        from perception import to_robot_frame
-
-        stamp_ns = frame.host_ns
-        t0 = _stamp()  # decoded first: every frame that does not decode is counted as such
-        try:
-            image = frame.image
-        except FrameDecodeError:
-            self._add("jpeg_decode", t0)
-            self._p["frames_undecodable"] += 1
-            return
-        self._add("jpeg_decode", t0)
-        if self._calibration is None:
-            src = self.frames
-            if src is None or src.calibration is None:
-                self._p["frames_without_calibration"] += 1
-                return
-            self._perception(src.calibration)
-        pointing = self._pointing(stamp_ns)
-        if pointing is None:
-            self._p["frames_without_pointing"] += 1
-            return
-        pan, tilt, zoom, pan_std = pointing
-        self.frame_pointing.append((stamp_ns, pan, tilt, zoom, pan_std))
-        t1 = _stamp()
-        cam = self._camera
-        if abs(zoom - 1.0) > 1e-6:
-            key = round(zoom, 4)
-            if key not in self._zoomed:
-                self._zoomed[key] = self._camera.zoomed(key)
-            cam = self._zoomed[key]
-        try:
-            found = self._markers.extract(image, camera=cam)
-            self._add("markers", t1)
-            t2 = _stamp()
-            if self._blobs is not None:
-                found = found + self._blobs.extract(image, camera=cam)
-                self._add("blobs", t2)
-        except DriverError:
-            raise
-        except Exception as exc:  # a frame of the wrong size, a degenerate image: counted
-            self._p["frames_failed"] += 1
-            LOG.debug("perception failed on frame %d: %s", frame.sequence, exc)
-            return
-        t3 = _stamp()
-        self._p["frames"] += 1
-        self._p["detections"] += len(found.detections)
-        self._p["candidates_rejected"] += found.n_candidates_rejected
-        for g in found.gated:
-            self._p[f"gated_{g.reason}"] += 1
-        obs = to_robot_frame(found.detections, pan, tilt, self._mount, pan_std_rad=pan_std)
-        self._p["skipped_detections"] += len(found.detections) - len(obs)
-        ids = self._true_ids(stamp_ns, [o.detection for o in obs])
-        msg = LandmarkObservations(stamp_ns=stamp_ns, observations=tuple(
-            LandmarkObservation(range_m=o.range_m, bearing_rad=o.bearing_rad,
-                                covariance=tuple(float(v) for v in o.covariance.ravel()),
-                                label=o.label, true_id=lid)
-            for o, lid in zip(obs, ids)))
-        self._p["observations"] += len(obs)
-        self._add("robot_frame", t3)
-        self._emit(LANDMARKS_TOPIC, msg, stamp_ns)
+        src = self.frames
+        msg = self._fp.perceive(frame, src.calibration if src is not None else None)
+        if msg is not None:
+            self._emit(LANDMARKS_TOPIC, msg, frame.host_ns)
 
     def _frames_ready(self, now_ns: int, final: bool = False) -> None:
-        hist = self._history
         while self._pending:
             p = self._pending[0]
             # wait for a position one poll period after the frame: the pan's rate and
             # curvature at the frame need the samples either side
-            covered = hist is None or (hist.latest is not None and hist.latest.stamp_ns >=
-                                       p.frame.host_ns + self._poll_period_ns)
+            covered = self._fp.covered(p.frame.host_ns)
             if not (covered or final or now_ns >= p.give_up_ns):
                 return
             self._pending.popleft()
@@ -558,7 +397,7 @@ class FieldReplay:
         src = self.frames
         if src is None or self._held is not None:
             return
-        t0 = _stamp()
+        t0 = stamp()
         frame = None
         while frame is None and not src.ended:  # a record that is no image is counted, skipped
             frame = src.read(0.0)
@@ -568,7 +407,7 @@ class FieldReplay:
     # ------------------------------------------------------------------ the loop
     def messages(self) -> Iterator[Decoded]:
         """Every decoded message, in log-time order (module docstring)."""
-        start = _stamp()
+        start = stamp()
         tb = ManualTimebase(0)
         self._open(tb)
         inputs = [RAW_CAN] if self.decode_odometry else []
@@ -583,7 +422,7 @@ class FieldReplay:
         can_first = self._first_time([RAW_CAN]) if self.decode_odometry else None
         ptz_first = self._first_time([RAW_PTZ, "/ptz/serial/tx"]) if self.decode_ptz else None
         if PTZ_TOPIC in self.passthrough:
-            self._history = PositionHistory()
+            self._fp.history = PositionHistory()
         if self.decode_camera:
             self.frames = McapFrameSource(self.path, rate=0.0, stale_check="none")
         stream = read_messages([self.path], topics=events_topics)
@@ -672,21 +511,21 @@ class FieldReplay:
 
     def _stop_ptz(self) -> None:
         assert self.ptz is not None
-        t0 = _stamp()
+        t0 = stamp()
         self.ptz.shutdown()  # its stop, answered by the recording as live
         self._ptz_done = True
         self._add("ptz", t0)
 
     def _poll_drivers(self, force_ptz: bool = False) -> None:
         if self.enc is not None:
-            t0 = _stamp()
+            t0 = stamp()
             self._poll_encoders()
             self._add("odometry", t0)
         if self.ptz is not None and not self._ptz_done and (force_ptz or self._ptz_due or (
                 self._ptz_deadline is not None and self._ptz_deadline <= self.tb.now_ns())):
             # a poll with no input due and no deadline passed does nothing: skipped
             self._ptz_due = False
-            t0 = _stamp()
+            t0 = stamp()
             port = self._port
             for _ in range(8):  # until nothing due is left unread
                 self.ptz.poll(0.0)
@@ -731,14 +570,12 @@ class FieldReplay:
             self._commands.append((record.log_time_ns, name, kwargs))
             return
         if topic == truth.DETECTIONS_TOPIC:
-            self._drawn[record.log_time_ns] = truth.parse_detections(msg)
-            if len(self._drawn) > 64:  # frames that never came (dropped): forget their truth
-                for k in sorted(self._drawn)[:-64]:
-                    del self._drawn[k]
+            self._fp.add_drawn(record.log_time_ns, msg)
         elif topic == truth.LANDMARKS_TOPIC:
-            self._truth_landmarks.update(truth.parse_landmarks(msg))
-        if topic == PTZ_TOPIC and isinstance(msg, PtzState) and self._history is not None:
-            self._history.add(PtzSample(msg.stamp_ns, msg.pan_rad, msg.tilt_rad, msg.zoom))
+            self._fp.truth_landmarks.update(truth.parse_landmarks(msg))
+        hist = self._fp.history
+        if topic == PTZ_TOPIC and isinstance(msg, PtzState) and hist is not None:
+            hist.add(PtzSample(msg.stamp_ns, msg.pan_rad, msg.tilt_rad, msg.zoom))
         if topic in self.passthrough or topic in self.copied:
             self._emit(topic, msg, record.log_time_ns, record.publish_time_ns)
 
@@ -788,6 +625,11 @@ class FieldReplay:
             out["log"] = {"status": reports[0].status if reports else "unknown",
                           "reason": (reports[0].reason or "") if reports else ""}
         return out
+
+    @property
+    def frame_pointing(self) -> list[tuple[int, float, float, float, float]]:
+        """Per perceived frame: (stamp_ns, pan_rad, tilt_rad, zoom, pan_std_rad) it was given."""
+        return self._fp.frame_pointing
 
     def fault_counts(self) -> dict[str, int]:
         """One number per kind of fault (what the command's summary prints)."""
