@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "log": ("hil.commands.log", "inspect, print and repair MCAP logs"),
     "can": ("hil.commands.can", "decode and convert CAN logs (python-can formats, .mcap)"),
     "record": ("hil.commands.record", "record the drivers live to MCAP (simulators by default)"),
+    "run": ("hil.commands.run", "the pipeline live: devices -> perception -> SLAM to one MCAP"),
     "eval": ("hil.commands.eval", "evaluate SLAM association methods"),
     "perceive": ("hil.commands.perceive",
                  "replay a field log's raw topics to odometry, PTZ state and landmarks"),

@@ -21,7 +21,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -123,9 +123,17 @@ class RecordSession:
     """Devices live to MCAP. Context manager; :meth:`close` is idempotent and loses nothing
     already received (drivers stopped first, then the simulators, then the recorder)."""
 
+    #: the ``name`` of the ``/diagnostics`` log messages
+    diagnostics_name = "hil.record"
+
     def __init__(self, plan: RecordPlan, out_path: str | Path, *,
-                 clock: Clock | None = None) -> None:
+                 clock: Clock | None = None, metadata: Mapping[str, str] | None = None,
+                 rig_factory: Callable[[int], SimRig] | None = None) -> None:
+        """``metadata``: the log's ``hil.recorder`` metadata; ``rig_factory(start_ns)``: makes
+        the simulators' rig instead of the ``[sim]`` table's (``hil run`` on a field world)."""
         self.plan = plan
+        self.metadata = dict(metadata or {})
+        self.rig_factory = rig_factory
         self.out_path = Path(out_path)
         self.clock = clock or SystemClock()
         self._lock = threading.Lock()
@@ -160,11 +168,15 @@ class RecordSession:
     def _open(self) -> None:
         simulated = [kind for kind in self.kinds if kind.simulated]
         if simulated:
-            self.rig = SimRig(self.plan.sim, start_ns=self.clock.now_ns(), encoder_backend=None)
+            if self.rig_factory is not None:
+                self.rig = self.rig_factory(self.clock.now_ns())
+            else:
+                self.rig = SimRig(self.plan.sim, start_ns=self.clock.now_ns(),
+                                  encoder_backend=None)
             for kind in simulated:
                 kind.attach_simulator(self.rig)
         self.out_path.parent.mkdir(parents=True, exist_ok=True)
-        self.recorder = Recorder(self.out_path, overwrite=True)
+        self.recorder = Recorder(self.out_path, overwrite=True, metadata=self.metadata or None)
         self.tap = RecorderTap(self.recorder, clock=self.clock)
         ctx = DeviceContext(clock=self.clock, tap=self.tap, publish=self.publish, rig=self.rig)
         for kind in self.kinds:
@@ -180,7 +192,11 @@ class RecordSession:
             self.devices[kind.health_key] = driver
             driver.start()
         if self.rig is not None:
-            self.rig.start()  # after the drivers opened their ports: nothing sent into the void
+            self._start_rig()  # after the drivers opened their ports: nothing sent into the void
+
+    def _start_rig(self) -> None:
+        assert self.rig is not None
+        self.rig.start()
 
     # -------------------------------------------------------------------------- events
     def publish(self, topic: str, message: Any, *, log_time_ns: int,
@@ -233,7 +249,8 @@ class RecordSession:
         report = self.health(snapshots)
         bad = sum(snap.fault_count() for snap in snapshots.values())
         log = Log(level=Log.Level.WARNING if bad else Log.Level.INFO,
-                  message=json.dumps(report, sort_keys=True, default=str), name="hil.record")
+                  message=json.dumps(report, sort_keys=True, default=str),
+                  name=self.diagnostics_name)
         log.timestamp.FromNanoseconds(now)
         if self.publish("/diagnostics", log, log_time_ns=now):
             with self._lock:

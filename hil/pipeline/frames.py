@@ -117,12 +117,14 @@ class FramePerception:
                 del self.drawn[k]
 
     # ------------------------------------------------------------------ pointing
-    def covered(self, stamp_ns: int) -> bool:
-        """True when the head's history reaches one poll period past ``stamp_ns`` (the pan's
-        rate and curvature at the frame need the samples either side), or there is no head."""
+    def covered(self, stamp_ns: int, after_ns: int | None = None) -> bool:
+        """True when the head's history reaches ``after_ns`` (default one poll period) past
+        ``stamp_ns`` (the pan's rate and curvature at the frame need the samples either side),
+        or there is no head."""
         hist = self.history
+        after = self.poll_period_ns if after_ns is None else after_ns
         return hist is None or (hist.latest is not None and hist.latest.stamp_ns >=
-                                stamp_ns + self.poll_period_ns)
+                                stamp_ns + after)
 
     def pointing(self, stamp_ns: int) -> tuple[float, float, float, float] | None:
         """(pan, tilt, zoom, pan_std) at ``stamp_ns``, or None."""
