@@ -114,15 +114,17 @@ def _table(cfg: Mapping[str, Any], name: str, known: set[str]) -> dict[str, Any]
 class LiveTiming:
     """``[live]``: how long the pipeline waits for its inputs (seconds)."""
 
-    #: a frame waits at most this long for the head's position one poll period after it
+    #: a frame waits at most this long after its arrival stamp for the head's position one
+    #: poll period after it (as the replay)
     pointing_wait_s: float = 0.5
     #: the head's position must reach this far past a frame before it is perceived (None: one
     #: poll period, as the replay: the pan's rate and curvature need the samples either side)
     pointing_after_s: float | None = None
     #: a step waits at most this long for the odometry to pass its stamp (encoders gone)
     odometry_wait_s: float = 0.3
-    #: a frame stamped on arrival reaches the pipeline within this (JPEG encoding)
-    frame_transit_s: float = 0.1
+    #: a frame stamped on arrival reaches the pipeline within this (JPEG encoding, a thread
+    #: that waits for the CPU: 0.1 s lost frames' sets as late on the loaded 2-core machine)
+    frame_transit_s: float = 0.5
     #: a device with no activity for this long is counted as lost (PTZ polls at 10 Hz,
     #: encoders 100 Hz, camera 15 Hz: 1 s is 10 of the slowest's periods)
     lost_after_s: float = 1.0
@@ -466,7 +468,7 @@ class LivePipeline:
                           frame_id=msg.frame_id or "camera")
             self._cam_stamp = max(self._cam_stamp, log_time_ns)
             self.counts["frames"] += 1
-            self._pending.append(_Pending(frame, self.clock.now_ns() + round(
+            self._pending.append(_Pending(frame, log_time_ns + round(
                 self.timing.pointing_wait_s * NS)))
         elif topic == CALIBRATION_TOPIC:
             self._calibration = msg
@@ -487,6 +489,8 @@ class LivePipeline:
     def _push(self, step: Any, timing: tuple[int, int, int] | None) -> None:
         if self._last_applied is not None and step.stamp_ns < self._last_applied:
             self.counts["late_steps"] += 1
+            if timing is not None:
+                self.counts["late_sets"] += 1  # (of the late steps) observation sets
             return
         kind = 0 if timing is None else 1
         heapq.heappush(self._heap, (step.stamp_ns, kind, self._seq, step, timing))
@@ -511,6 +515,7 @@ class LivePipeline:
             obs = observation_set(msg, p.frame.host_ns, self.stream)
             if obs is not None:
                 self._push(obs, (p.frame.host_ns, t0, t1))
+                self._release(final)  # its decision now, before the next frame's perception
             now = self.clock.now_ns()
 
     def _watermark(self, final: bool) -> int:

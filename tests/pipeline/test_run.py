@@ -87,10 +87,15 @@ def test_run_on_the_simulators_writes_raw_decoded_and_slam_topics(live_run: Run)
     assert 100 * RUN_S <= counts["/can/rx"] <= 115 * (RUN_S + 1)
     assert 13 * RUN_S <= counts["/camera/image"] <= 15 * RUN_S + 2
     assert counts["/ptz/state"] >= 4 * RUN_S
-    # a pose per decision, one decision per perceived frame; most frames perceived
-    assert counts["/slam/pose"] == counts["/slam/map"] == counts["/slam/associations"]
-    assert counts["/slam/pose"] >= counts["/perception/landmarks"] >= 0.8 * counts[
-        "/camera/image"]
+    # a map and a pose per decision, one decision per perceived frame (but for a frame late
+    # for the step order, counted); most frames perceived; a predicted pose when none for
+    # 0.2 s of odometry (frames without pointing)
+    pc = _diagnostics(live_run.path)[-1]["pipeline"]["pipeline"]
+    assert counts["/slam/map"] == counts["/slam/associations"] == pc["decisions"]
+    assert counts["/slam/pose"] == pc["decisions"] + pc.get("dead_reckoned_poses", 0)
+    assert pc["decisions"] == counts["/perception/landmarks"] - pc.get("late_sets", 0)
+    assert pc.get("late_sets", 0) <= 0.05 * counts["/perception/landmarks"]
+    assert counts["/perception/landmarks"] >= 0.8 * counts["/camera/image"]
     # the SLAM pose follows the true one (the yard's robot drives at 0.5 m/s)
     truth = kept["/groundtruth/pose"]
     t_true = np.array([m.timestamp.seconds * 10**9 + m.timestamp.nanos for _, m in truth])
@@ -157,7 +162,7 @@ def test_devices_that_disappear_and_come_back_are_counted_and_the_slam_goes_on(
     assert lost["ptz"]["lost"] >= 1 and lost["ptz"]["back"] >= 1 and lost["ptz"]["present"]
     assert lost["encoders"]["lost"] >= 1 and lost["encoders"]["back"] >= 1
     assert 0.5 < lost["ptz"]["lost_s"] < 4.0
-    assert last["ptz"]["link_failures"] >= 1 if "link_failures" in last["ptz"] else True
+    assert last["ptz"]["link_failures"] >= 1  # the driver saw its port hang up
     assert any(d["devices_lost"]["ptz"]["lost"] and not d["devices_lost"]["ptz"]["present"]
                for d in diag)  # seen while it was gone, on /diagnostics
     assert "devices lost during the run: " in run.stdout and "ptz 1x" in run.stdout
