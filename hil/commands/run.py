@@ -31,7 +31,7 @@ TICK_S = 0.01  #: the sweep and the device watch run this often
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "run", help="the pipeline live: devices -> perception -> SLAM, all to one MCAP",
+        "run", help="the pipeline live: devices -> perception -> SLAM to one MCAP",
         description="Runs the devices of the config (as hil record), sweeps the PTZ head, "
         "perceives the landmarks in the camera frames and runs EKF-SLAM on them live; raw, "
         "decoded and SLAM topics go to one MCAP as they come. The default config runs the "

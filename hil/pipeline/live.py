@@ -21,12 +21,12 @@ kinds, taps and recorder: every raw byte and frame is logged as ``hil record`` l
 **Order.** The runner needs its steps in stamp order; they come from several threads. Each
 step waits in a heap until every source has passed its stamp: the odometry (an odometry
 message with a later stamp arrived, or ``odometry_wait_s`` passed on the clock: encoders
-silent or gone) and the camera (no earlier frame still waiting for its pointing, and no frame
-in transit: ``frame_transit_s``). A step older than one already applied is counted
-(``late_steps``) and left out. A frame waits for the head's position one poll period after it
-(as in the replay), at most ``pointing_wait_s``; then it is perceived or counted
-(``frames_without_pointing``). Without decisions (no camera frames, no pointing), the
-predicted pose is still written every ``pose_period_s`` of odometry.
+silent or gone) and the camera (no earlier frame still waiting for its pointing, and a
+later frame arrived, or none for ``frame_transit_s``: the camera gone). A step older than one
+already applied is counted (``late_steps``) and left out. A frame waits for the head's
+position one poll period after it (as in the replay), at most ``pointing_wait_s``; then it is
+perceived or counted (``frames_without_pointing``). Without decisions (no camera frames, no
+pointing), the predicted pose is still written every ``pose_period_s`` of odometry.
 
 **Latency** (:class:`LatencyStats`): per decision from a frame, the clock from the frame's
 arrival stamp to the moment its ``/slam/pose`` was written, split into the wait for the
@@ -86,6 +86,7 @@ WRITER_SKIPS = frozenset({LANDMARKS_TOPIC, truth.POSE_TOPIC})
 #: so a long run's map messages stay small
 MAX_PATH_POINTS = 2000
 METHODS = ("lsda", "jcbb", "nn", "known")
+WATCH_PERIOD_S = 0.1  #: the device watch looks at the devices' activity this often
 RUN_METADATA_KIND = "run"
 #: config tables of hil run besides hil record's
 RUN_TABLES = ("field", "slam", "sweep", "perception", "live")
@@ -120,11 +121,15 @@ class LiveTiming:
     #: the head's position must reach this far past a frame before it is perceived (None: one
     #: poll period, as the replay: the pan's rate and curvature need the samples either side)
     pointing_after_s: float | None = None
-    #: a step waits at most this long for the odometry to pass its stamp (encoders gone)
-    odometry_wait_s: float = 0.3
-    #: a frame stamped on arrival reaches the pipeline within this (JPEG encoding, a thread
-    #: that waits for the CPU: 0.1 s lost frames' sets as late on the loaded 2-core machine)
-    frame_transit_s: float = 0.5
+    #: a step waits at most this long for the odometry to pass its stamp (encoders gone); an
+    #: odometry message later than this is left out (its motion lost): the CAN thread too
+    #: can wait for the CPU on a loaded machine
+    odometry_wait_s: float = 1.0
+    #: the camera silent (no frame reached the pipeline) this long: the steps after its last
+    #: frame go on without it (a frame stamped on arrival took up to 2.1 s to reach the
+    #: pipeline on the 2-core machine at a load average of 20: its renderer and JPEG encoder
+    #: waiting for the CPU). Costs nothing while frames come: the next one releases the steps
+    frame_transit_s: float = 3.0
     #: a device with no activity for this long is counted as lost (PTZ polls at 10 Hz,
     #: encoders 100 Hz, camera 15 Hz: 1 s is 10 of the slowest's periods)
     lost_after_s: float = 1.0
@@ -391,6 +396,7 @@ class LivePipeline:
         self._odo_stamp = -1  # newest odometry stamp received
         self._odo_arrival = start
         self._cam_stamp = -1
+        self._cam_arrival = start
         self._last_pose_ns: int | None = None
         self._deciding: tuple[int, int, int] | None = None  # the set being decided: timings
         self.error: str | None = None
@@ -467,7 +473,11 @@ class LivePipeline:
             frame = Frame(log_time_ns, data=bytes(msg.data), format=msg.format or "jpeg",
                           frame_id=msg.frame_id or "camera")
             self._cam_stamp = max(self._cam_stamp, log_time_ns)
+            self._cam_arrival = self.clock.now_ns()
             self.counts["frames"] += 1
+            transit_ms = (self.clock.now_ns() - log_time_ns) // 1_000_000
+            self.counts["frame_transit_max_ms"] = max(self.counts["frame_transit_max_ms"],
+                                                      transit_ms)
             self._pending.append(_Pending(frame, log_time_ns + round(
                 self.timing.pointing_wait_s * NS)))
         elif topic == CALIBRATION_TOPIC:
@@ -491,6 +501,8 @@ class LivePipeline:
             self.counts["late_steps"] += 1
             if timing is not None:
                 self.counts["late_sets"] += 1  # (of the late steps) observation sets
+                LOG.debug("set at %d late by %.1f ms", step.stamp_ns,
+                          (self._last_applied - step.stamp_ns) / 1e6)
             return
         kind = 0 if timing is None else 1
         heapq.heappush(self._heap, (step.stamp_ns, kind, self._seq, step, timing))
@@ -519,8 +531,8 @@ class LivePipeline:
             now = self.clock.now_ns()
 
     def _watermark(self, final: bool) -> int:
-        if final:
-            return 2 ** 62
+        if final:  # the end: every step, but none past a frame still to be perceived
+            return self._pending[0].frame.host_ns - 1 if self._pending else 2 ** 62
         now = self.clock.now_ns()
         t = self.timing
         odo = 2 ** 62
@@ -530,8 +542,10 @@ class LivePipeline:
                 odo = max(odo, now - round(t.odometry_wait_s * NS))
         if self._pending:
             cam = self._pending[0].frame.host_ns - 1
-        else:
-            cam = max(self._cam_stamp, now - round(t.frame_transit_s * NS))
+        else:  # the next frame brings the camera past a step; a camera silent for
+            cam = self._cam_stamp  # frame_transit_s (gone, or no frame in flight) does not
+            if now - self._cam_arrival > round(t.frame_transit_s * NS):
+                cam = max(cam, now - round(t.frame_transit_s * NS))
         return min(odo, cam)
 
     def _release(self, final: bool) -> None:
@@ -605,10 +619,11 @@ class LivePipeline:
 
     # ------------------------------------------------------------------ reporting
     def report(self) -> dict[str, Any]:
-        c = self.counters
+        """For /diagnostics (any thread: the counters are copied first)."""
+        counts, per = dict(self.counts), dict(self.counters)
         return {
-            "pipeline": dict(sorted(self.counts.items())),
-            "perception": dict(sorted(c.items())),
+            "pipeline": dict(sorted(counts.items())),
+            "perception": dict(sorted(per.items())),
             "stream": self.stream.as_dict(),
             "frames_waiting": len(self._pending),
             "steps_waiting": len(self._heap),
@@ -695,6 +710,7 @@ class LiveSession(RecordSession):
         self.sweep: HeadSweep | None = None
         self.watch: DeviceWatch | None = None
         self.sweep_errors = 0
+        self._next_watch = 0.0
         self._truth_scene: Any = None
 
     def _field_rig(self, start_ns: int) -> SimRig:
@@ -779,14 +795,17 @@ class LiveSession(RecordSession):
         self.publish(COMMAND_TOPIC, msg, log_time_ns=now_ns)
 
     def tick(self) -> None:
-        """The loop's work (every ~10 ms): the sweep's next move, the device watch."""
+        """The loop's work (every ~10 ms): the sweep's next move; the device watch every
+        ``WATCH_PERIOD_S``."""
         if self.sweep is not None:
             try:
                 self.sweep.tick(self.clock.now_ns())
             except Exception as exc:  # the driver stopping under it: counted, the run goes on
                 self.sweep_errors += 1
                 LOG.debug("head sweep: %s", exc)
-        if self.watch is not None:
+        now = time.monotonic()
+        if self.watch is not None and now >= self._next_watch:
+            self._next_watch = now + WATCH_PERIOD_S
             self.watch.update()
 
     def health(self, snapshots: Any = None) -> dict[str, Any]:

@@ -85,7 +85,10 @@ def test_run_on_the_simulators_writes_raw_decoded_and_slam_topics(live_run: Run)
         assert counts[topic] > 0, topic
     # the devices at their rates: encoder board 110 frames/s, camera 15/s, head polled 10/s
     assert 100 * RUN_S <= counts["/can/rx"] <= 115 * (RUN_S + 1)
-    assert 13 * RUN_S <= counts["/camera/image"] <= 15 * RUN_S + 2
+    # the camera's 15 frames/s: logged, or skipped by a reader late for them and counted
+    cam = _diagnostics(live_run.path)[-1]["camera"]
+    assert cam["frames"] == counts["/camera/image"] >= 0.6 * 15 * RUN_S
+    assert 15 * RUN_S - 3 <= cam["frames"] + cam["dropped"] <= 15 * (RUN_S + 1.5)
     assert counts["/ptz/state"] >= 4 * RUN_S
     # a map and a pose per decision, one decision per perceived frame (but for a frame late
     # for the step order, counted); most frames perceived; a predicted pose when none for
