@@ -125,6 +125,9 @@ class LiveTiming:
     #: odometry message later than this is left out (its motion lost): the CAN thread too
     #: can wait for the CPU on a loaded machine
     odometry_wait_s: float = 1.0
+    #: an odometry step longer than this (the driver's outage: max_gap_s): the pose inside it
+    #: is not known, the observation sets there are left out (``sets_in_odometry_gap``)
+    odometry_gap_s: float = 0.5
     #: the camera silent (no frame reached the pipeline) this long: the steps after its last
     #: frame go on without it (a frame stamped on arrival took up to 2.1 s to reach the
     #: pipeline on the 2-core machine at a load average of 20: its renderer and JPEG encoder
@@ -398,6 +401,7 @@ class LivePipeline:
         self._cam_stamp = -1
         self._cam_arrival = start
         self._last_pose_ns: int | None = None
+        self._last_motion_ns: int | None = None  # the last motion step applied
         self._deciding: tuple[int, int, int] | None = None  # the set being decided: timings
         self.error: str | None = None
         self._lock = threading.Lock()
@@ -554,8 +558,11 @@ class LivePipeline:
         mark = self._watermark(final)
         while self._heap and self._heap[0][0] <= mark:
             stamp_ns, kind, _, step, timing = heapq.heappop(self._heap)
-            if kind == 1 and self.has_odometry and stamp_ns > self._odo_stamp:
-                self.counts["sets_without_odometry"] += 1
+            if kind == 1 and self._in_odometry_gap(stamp_ns):
+                self._last_applied = stamp_ns
+                continue
+            if kind == 0:
+                self._last_motion_ns = stamp_ns
             self._deciding = timing
             self._decide_t = self.clock.now_ns()
             t0 = stamp()
@@ -570,6 +577,27 @@ class LivePipeline:
             self.counts["steps"] += 1
             if kind == 0:
                 self._dead_reckoning(stamp_ns)
+
+    def _in_odometry_gap(self, stamp_ns: int) -> bool:
+        """True (counted) when the robot's pose at ``stamp_ns`` is not known: the odometry
+        step that covers it spans more than ``odometry_gap_s`` (an outage the driver bridged
+        afterwards, a thread that waited for the CPU), or none came after it and the last one
+        is older than that (the encoders gone). Its observations would be applied from a pose
+        that is wrong by the motion in the gap and corrupt the map: left out instead."""
+        last = self._last_motion_ns
+        if not self.has_odometry or last is None:
+            return False
+        gap_ns = round(self.timing.odometry_gap_s * NS)
+        nxt = min((e[0] for e in self._heap if e[1] == 0), default=None)
+        if nxt is None:
+            if stamp_ns - last > gap_ns:
+                self.counts["sets_without_odometry"] += 1
+                return True
+            return False
+        if nxt - last > gap_ns:
+            self.counts["sets_in_odometry_gap"] += 1
+            return True
+        return False
 
     # ------------------------------------------------------------------ output
     def _on_decision(self, d: Any, ekf: Any) -> None:

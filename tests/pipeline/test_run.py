@@ -146,6 +146,26 @@ def test_live_perception_equals_the_replay_of_the_same_log(live_run: Run) -> Non
     assert sum(len(live[t].observations) for t in common) > 20
 
 
+def _max_pose_error(path: Path) -> float:
+    """Largest distance of /slam/pose from the true position interpolated at its stamp."""
+    def t(m: Any) -> int:
+        return int(m.timestamp.seconds) * 10**9 + int(m.timestamp.nanos)
+
+    truth = [r.decode() for r in read_messages([path], topics=["/groundtruth/pose"])]
+    tt = np.array([t(m) for m in truth])
+    xy = np.array([[m.pose.position.x, m.pose.position.y] for m in truth])
+    errors = []
+    for r in read_messages([path], topics=["/slam/pose"]):
+        m = r.decode()
+        s = t(m)
+        assert math.isfinite(m.pose.position.x) and math.isfinite(m.pose.position.y)
+        if tt[0] <= s <= tt[-1]:
+            errors.append(math.hypot(m.pose.position.x - np.interp(s, tt, xy[:, 0]),
+                                     m.pose.position.y - np.interp(s, tt, xy[:, 1])))
+    assert len(errors) > 10
+    return max(errors)
+
+
 # ---------------------------------------------------------------- a device disappears
 UNPLUG = SHIPPED.replace('can = "sim:virtual"', 'can = "sim:slcan"') + """
 [ptz.faults]
@@ -175,9 +195,13 @@ def test_devices_that_disappear_and_come_back_are_counted_and_the_slam_goes_on(
     start = min(r.log_time_ns for r in read_messages([run.path], topics=["/can/rx"]))
     poses = [r.log_time_ns - start for r in read_messages([run.path], topics=["/slam/pose"])]
     assert any(t < 2.0e9 for t in poses) and sum(t > 5.0e9 for t in poses) >= 5
-    for r in read_messages([run.path], topics=["/slam/pose"]):
-        p = r.decode().pose.position
-        assert math.isfinite(p.x) and math.isfinite(p.y)
+    # the encoders' outage: the frames inside it are left out (the pose there is known only
+    # once the bridged step arrives); applied from the pose before it, they put the SLAM 0.74 m
+    # off the truth (measured), with them left out it stayed within 0.07 to 0.15 m (load
+    # averages 12 to 17)
+    assert last["pipeline"]["pipeline"]["sets_in_odometry_gap"] >= 3
+    assert last["encoders"]["bridged_outages"] >= 1
+    assert _max_pose_error(run.path) < 0.3
 
 
 def test_a_head_gone_for_good_leaves_the_odometry_pose(
