@@ -168,7 +168,9 @@ def summary_lines(session: LiveSession) -> list[str]:
         f"hil run: SLAM ({session.run_plan.slam.da}) {pc.get('decisions', 0)} decisions, "
         f"{pc.get('landmarks', 0)} landmarks, {pc.get('steps', 0)} steps "
         f"({pc.get('late_steps', 0)} late, left out), {pc.get('dead_reckoned_poses', 0)} "
-        f"dead-reckoned poses, {pc.get('sets_without_odometry', 0)} sets without odometry; "
+        f"dead-reckoned poses; sets left out where the pose was not known: "
+        f"{pc.get('sets_in_odometry_gap', 0)} in an odometry gap, "
+        f"{pc.get('sets_without_odometry', 0)} without odometry; "
         f"perceived {per.get('frames', 0)} of {pc.get('frames', 0)} frames, "
         f"{per.get('observations', 0)} observations",
     ]

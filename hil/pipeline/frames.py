@@ -63,7 +63,7 @@ class FramePerception:
 
     def __init__(self, settings: Settings, *, poll_period_ns: int, has_head: bool,
                  labelled: bool, counters: Counter[str] | None = None,
-                 add_time: TimeSink | None = None) -> None:
+                 add_time: TimeSink | None = None, keep_pointing: bool = True) -> None:
         self.settings = settings
         self.poll_period_ns = poll_period_ns
         #: the log or the robot has a PTZ head: without its history a frame has no pointing
@@ -78,7 +78,9 @@ class FramePerception:
         self.drawn: dict[int, Any] = {}
         self.calibration: Any = None
         #: per perceived frame: (stamp_ns, pan_rad, tilt_rad, zoom, pan_std_rad) it was given
+        #: (kept only with ``keep_pointing``: a live run would grow it without end)
         self.frame_pointing: list[tuple[int, float, float, float, float]] = []
+        self.keep_pointing = keep_pointing
 
     # ------------------------------------------------------------------ set-up
     def set_calibration(self, calibration: Any) -> None:
@@ -218,7 +220,8 @@ class FramePerception:
             c["frames_without_pointing"] += 1
             return None
         pan, tilt, zoom, pan_std = pointing
-        self.frame_pointing.append((stamp_ns, pan, tilt, zoom, pan_std))
+        if self.keep_pointing:
+            self.frame_pointing.append((stamp_ns, pan, tilt, zoom, pan_std))
         t1 = stamp()
         cam = self._camera
         if abs(zoom - 1.0) > 1e-6:

@@ -86,6 +86,8 @@ WRITER_SKIPS = frozenset({LANDMARKS_TOPIC, truth.POSE_TOPIC})
 #: so a long run's map messages stay small
 MAX_PATH_POINTS = 2000
 METHODS = ("lsda", "jcbb", "nn", "known")
+#: latency percentiles are over the last this many decisions (1.9 h at 15 frames/s)
+LATENCY_WINDOW = 100_000
 WATCH_PERIOD_S = 0.1  #: the device watch looks at the devices' activity this often
 RUN_METADATA_KIND = "run"
 #: config tables of hil run besides hil record's
@@ -293,15 +295,20 @@ def _check_perception(s: Settings) -> None:
 
 
 # ---------------------------------------------------------------------------------- latency
+def _window() -> deque[int]:
+    return deque(maxlen=LATENCY_WINDOW)
+
+
 @dataclass
 class LatencyStats:
-    """Frame arrival -> pose update, per decision from a frame (ns)."""
+    """Frame arrival -> pose update, per decision from a frame (ns), over the last
+    ``LATENCY_WINDOW`` decisions."""
 
-    total_ns: list[int] = field(default_factory=list)
-    pointing_ns: list[int] = field(default_factory=list)
-    perception_ns: list[int] = field(default_factory=list)
-    order_ns: list[int] = field(default_factory=list)
-    slam_ns: list[int] = field(default_factory=list)
+    total_ns: deque[int] = field(default_factory=_window)
+    pointing_ns: deque[int] = field(default_factory=_window)
+    perception_ns: deque[int] = field(default_factory=_window)
+    order_ns: deque[int] = field(default_factory=_window)
+    slam_ns: deque[int] = field(default_factory=_window)
 
     def add(self, arrival: int, perceive_start: int, perceived: int, decided: int,
             written: int) -> None:
@@ -319,7 +326,7 @@ class LatencyStats:
             if not values:
                 out[name] = {"n": 0}
                 continue
-            a = np.asarray(values, dtype=float) / 1e6
+            a = np.asarray(list(values), dtype=float) / 1e6
             out[name] = {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)),
                          "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
         return out
@@ -368,7 +375,8 @@ class LivePipeline:
         self.times_s: dict[str, float] = defaultdict(float)
         self.fp = FramePerception(plan.perception, poll_period_ns=round(NS / rate),
                                   has_head=has_head, labelled=labelled,
-                                  counters=self.counters, add_time=self._add)
+                                  counters=self.counters, add_time=self._add,
+                                  keep_pointing=False)
         if has_head:
             self.fp.history = PositionHistory()
         after = plan.timing.pointing_after_s
