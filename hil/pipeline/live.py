@@ -526,10 +526,12 @@ class LivePipeline:
         now = self.clock.now_ns()
         while self._pending:
             p = self._pending[0]
-            if not (final or self.fp.covered(p.frame.host_ns, self._after_ns)
-                    or now >= p.give_up_ns):
+            covered = self.fp.covered(p.frame.host_ns, self._after_ns)
+            if not (final or covered or now >= p.give_up_ns):
                 return
             self._pending.popleft()
+            if not covered:  # perceived with what there is (the head's samples late or gone)
+                self.counts["frames_not_covered"] += 1
             t0 = self.clock.now_ns()
             msg: LandmarkObservations | None = self.fp.perceive(p.frame, self._calibration)
             t1 = self.clock.now_ns()
