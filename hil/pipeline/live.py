@@ -135,9 +135,10 @@ class LiveTiming:
     #: pipeline on the 2-core machine at a load average of 20: its renderer and JPEG encoder
     #: waiting for the CPU). Costs nothing while frames come: the next one releases the steps
     frame_transit_s: float = 3.0
-    #: a device with no activity for this long is counted as lost (PTZ polls at 10 Hz,
-    #: encoders 100 Hz, camera 15 Hz: 1 s is 10 of the slowest's periods)
-    lost_after_s: float = 1.0
+    #: a device with no activity for this long is counted as lost (a failed link counts at
+    #: once). Threads waited up to 2.1 s for the CPU on the loaded 2-core machine: 1 s counted
+    #: a healthy rangefinder as lost there
+    lost_after_s: float = 3.0
     #: without decisions, the predicted pose is written this often (of odometry time)
     pose_period_s: float = 0.2
 
@@ -412,7 +413,6 @@ class LivePipeline:
         self._last_motion_ns: int | None = None  # the last motion step applied
         self._deciding: tuple[int, int, int] | None = None  # the set being decided: timings
         self.error: str | None = None
-        self._lock = threading.Lock()
 
     @staticmethod
     def _new_stream_counts() -> Any:
