@@ -176,15 +176,15 @@ def _max_pose_error(path: Path) -> float:
 # ---------------------------------------------------------------- a device disappears
 UNPLUG = SHIPPED.replace('can = "sim:virtual"', 'can = "sim:slcan"') + """
 [ptz.faults]
-unplug = [[2.0, 1.5]]
+unplug = [[1.5, 1.5]]
 [encoders.faults]
-unplug = [[2.5, 1.0]]
-"""
+unplug = [[4.0, 1.0]]
+"""  # apart: frames during the encoders' outage have the head's position
 
 
 def test_devices_that_disappear_and_come_back_are_counted_and_the_slam_goes_on(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    run = _run(tmp_path, UNPLUG, 7.0, capsys)
+    run = _run(tmp_path, UNPLUG, 8.0, capsys)
     assert run.rc == 0
     diag = _diagnostics(run.path)
     last = diag[-1]
@@ -201,7 +201,7 @@ def test_devices_that_disappear_and_come_back_are_counted_and_the_slam_goes_on(
     assert per.get("frames_without_pointing", 0) >= 5
     start = min(r.log_time_ns for r in read_messages([run.path], topics=["/can/rx"]))
     poses = [r.log_time_ns - start for r in read_messages([run.path], topics=["/slam/pose"])]
-    assert any(t < 2.0e9 for t in poses) and sum(t > 5.0e9 for t in poses) >= 5
+    assert any(t < 1.5e9 for t in poses) and sum(t > 6.0e9 for t in poses) >= 5
     # the encoders' outage: the frames inside it are left out (the pose there is known only
     # once the bridged step arrives); applied from the pose before it, they put the SLAM 0.74 m
     # off the truth (measured), with them left out it stayed within 0.07 to 0.15 m (load
