@@ -77,6 +77,7 @@ class FramePerception:
         self.truth_landmarks: dict[int, truth.LandmarkTruth] = {}
         self.drawn: dict[int, Any] = {}
         self.calibration: Any = None
+        self.last_pixels: tuple[np.ndarray, ...] = ()
         #: per perceived frame: (stamp_ns, pan_rad, tilt_rad, zoom, pan_std_rad) it was given
         #: (kept only with ``keep_pointing``: a live run would grow it without end)
         self.frame_pointing: list[tuple[int, float, float, float, float]] = []
@@ -257,5 +258,10 @@ class FramePerception:
                                 label=o.label, true_id=lid)
             for o, lid in zip(obs, ids)))
         c["observations"] += len(obs)
+        #: each observation's outline in the image of the last frame perceived ((k, 2) pixels:
+        #: a marker's 4 corners, a blob's box), in the order of its observations
+        self.last_pixels = tuple(
+            np.zeros((0, 2)) if o.detection is None else
+            np.asarray(o.detection.image_points_px, dtype=float).reshape(-1, 2) for o in obs)
         self._add("robot_frame", t3)
         return msg

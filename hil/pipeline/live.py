@@ -621,8 +621,12 @@ class LivePipeline:
             pairs=[(at[i], lid) for i, lid in d.pairs], new=[at[i] for i in d.new],
             discarded=[at[i] for i in d.discarded], joint_nis=d.joint_nis,
             fallbacks=d.fallbacks)
-        if len(self.writer.path_xy) > MAX_PATH_POINTS:
-            self.writer.path_xy[:] = self.writer.path_xy[::2]
+        w = self.writer
+        if len(w.path_xy) > MAX_PATH_POINTS:  # thinned together with its headings, if kept
+            theta = getattr(w, "path_theta", None)
+            if theta is not None and len(theta) == len(w.path_xy):
+                theta[:] = theta[::2]
+            w.path_xy[:] = w.path_xy[::2]
         written = self.clock.now_ns()
         self.counts["decisions"] += 1
         self.counts["landmarks"] = int(slots.size)
