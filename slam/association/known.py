@@ -1,6 +1,9 @@
 """``known``: association from the ground-truth ids, the ceiling of every method.
 
 A true id seen for the first time is new; afterwards it is paired with the slot it got.
+An observation without a true id (a negative id: the stream's "unlabelled", e.g. a detection
+the truth could not match) cannot be placed by the truth and is discarded (counted in the
+result's ``discarded``), never merged with the other unlabelled ones into one landmark.
 Only this associator reads ``Scan.true_ids``.
 """
 
@@ -76,6 +79,9 @@ class KnownAssociator:
         promised: set[int] = set()
         for i, tid in enumerate(scan.true_ids):
             tid = int(tid)
+            if tid < 0:
+                discarded.append(i)  # unlabelled: the truth does not say which landmark
+                continue
             if tid in seen_in_scan:
                 discarded.append(i)  # the same landmark twice in one scan: keep the first
                 continue

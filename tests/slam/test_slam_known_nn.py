@@ -119,3 +119,18 @@ def test_known_errors() -> None:
     known.associate(ekf, _scan(LANDMARKS[:2], (0, 1), rng))  # promised two slots, not applied
     with pytest.raises(SlamError, match="promised"):
         known.associate(ekf, _scan(LANDMARKS[:2], (0, 1), rng))
+
+
+def test_known_discards_unlabelled_observations() -> None:
+    """An observation without a true id (-1, the stream's unlabelled) is discarded by known:
+    before, every unlabelled observation of a run was paired with one shared landmark."""
+    rng = np.random.default_rng(5)
+    ekf = _mapped_filter(0)
+    known = make_associator("known")
+    scan = _scan(LANDMARKS[[0, 2, 3]], (0, -1, -1), rng)
+    first = known.associate(ekf, scan)
+    assert first.new == [0] and first.discarded == [1, 2] and first.pairs == []
+    apply_association(ekf, scan, first)
+    assert ekf.n_landmarks == 1
+    again = known.associate(ekf, _scan(LANDMARKS[[4, 0]], (-1, 0), rng))
+    assert again.pairs == [(1, 0)] and again.discarded == [0] and again.new == []
