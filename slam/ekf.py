@@ -8,7 +8,16 @@ the 3 + 2k columns of P that H touches, never from a dense H.
 Jacobians are evaluated in three places only, one per kind: :meth:`EkfSlam.propagate` (motion),
 :meth:`EkfSlam.predict_measurements` (update, joint innovation, the associators' prediction)
 and :meth:`EkfSlam.initialise_landmarks` (augmentation). A different linearisation (the ideal
-EKF of :mod:`slam.evaluation.ideal`, or a Jacobian policy) changes those and nothing else.
+EKF of :mod:`slam.evaluation.ideal`, or the Jacobian policy) changes those and nothing else.
+
+The Jacobian policy (``jacobians``): ``"standard"`` linearises at the current estimate;
+``"fej"`` is the First-Estimates-Jacobian EKF (Huang, Mourikis and Roumeliotis, ICRA 2008, IJRR
+2010): the propagation Jacobian's heading column uses the two propagated position estimates,
+``J (p_{k+1|k} - p_{k|k-1})``, the measurement Jacobians the propagated pose ``p_{k|k-1}`` and
+each landmark's first estimate, and a new landmark's ``G_pose`` the propagated pose and its own
+estimate. Then the global translation and rotation stay unobservable in the linearised filter,
+as they are in the true system (docs/slam.md, "First-Estimates Jacobians"). The means (the
+prediction, ``zhat``, the landmark a measurement puts on the map) are the estimate's under both.
 
 What an update *would* do, without doing it, is :meth:`EkfSlam.joint_innovation` (the joint
 innovation of k pairings with all cross-covariances) and :meth:`EkfSlam.trial_update` (its
@@ -19,18 +28,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import scipy.linalg
 
 from slam.errors import CovarianceError, ModelError, SlamError
 from slam.geometry import wrap_angle
-from slam.linalg import block_diag2, blocks2, pair_indices, stacked_jacobian
-from slam.models.motion import MotionModel
-from slam.models.observation import ObservationModel
+from slam.linalg import block_diag2, blocks2, mahalanobis2, pair_indices, stacked_jacobian
+from slam.models.motion import FejMotionModel, MotionModel
+from slam.models.observation import FejObservationModel, ObservationModel
 
 UpdateForm = Literal["cholesky", "joseph"]
+#: where the filter evaluates its Jacobians: at the current estimate, or FEJ (module docstring)
+JacobianPolicy = Literal["standard", "fej"]
+JACOBIAN_POLICIES: tuple[JacobianPolicy, ...] = ("standard", "fej")
+#: the library's default policy (chosen by measurement: docs/slam.md, "Which policy")
+DEFAULT_JACOBIANS: JacobianPolicy = "fej"
 
 #: the pose's rows at the top of the state; the landmarks follow, two rows each
 POSE_DIM = 3
@@ -50,6 +64,21 @@ def noise_stack(noise_covs: np.ndarray, k: int) -> np.ndarray:
 
 class StaleTrialError(SlamError):
     """A :class:`TrialUpdate` was read after its filter changed."""
+
+
+@dataclass(frozen=True)
+class UpdateStats:
+    """The innovation statistics of one :meth:`EkfSlam.update` (what a consistency check needs
+    without any truth): ``nis = nu' S^-1 nu`` of the joint innovation with ``dof = 2k``
+    degrees of freedom, and ``pair_nis`` (k,) each pairing's own ``nu_i' S_ii^-1 nu_i`` (2
+    degrees of freedom each; ``S_ii`` the 2x2 block of S); ``logdet = log det S`` (for the
+    likelihood of the innovations). ``revision`` is the filter's revision after the update."""
+
+    revision: int
+    nis: float
+    dof: int
+    pair_nis: np.ndarray
+    logdet: float
 
 
 @dataclass(frozen=True)
@@ -78,6 +107,14 @@ class EkfSlam:
     ``update_form``: ``"cholesky"`` (default; ``P -= W1 W1'`` with ``W1 = P H' L^-T``,
     ``S = L L'``: one symmetric rank-2k downdate, as in Bailey's ``KF_cholesky_update``) or
     ``"joseph"`` (``(I - K H) P (I - K H)' + K R K'``, evaluated on the touched columns only).
+
+    ``jacobians``: ``"fej"`` (default, :data:`DEFAULT_JACOBIANS`) or ``"standard"`` (module
+    docstring). FEJ keeps two linearisation records: :attr:`lin_pose`, the pose the current
+    step is linearised at (the last propagated pose ``p_{k|k-1}``; the initial pose before any
+    propagation), and one first estimate per landmark slot (:attr:`landmark_first_estimates`,
+    indexed like the landmark rows). Whoever sets ``x`` and ``P`` directly calls
+    :meth:`reset_linearisation` afterwards; whoever removes landmark slots removes their
+    records with :meth:`_drop_landmark_records`.
     """
 
     def __init__(
@@ -88,6 +125,7 @@ class EkfSlam:
         observation: ObservationModel,
         *,
         update_form: UpdateForm = "cholesky",
+        jacobians: JacobianPolicy = DEFAULT_JACOBIANS,
     ) -> None:
         pose = np.asarray(pose, dtype=float)
         pose_cov = np.asarray(pose_cov, dtype=float)
@@ -97,14 +135,36 @@ class EkfSlam:
             )
         if update_form not in ("cholesky", "joseph"):
             raise ModelError(f"update_form must be 'cholesky' or 'joseph', got {update_form!r}")
+        if jacobians not in JACOBIAN_POLICIES:
+            raise ModelError(
+                f"jacobians must be one of {', '.join(JACOBIAN_POLICIES)}, got {jacobians!r}"
+            )
+        if jacobians == "fej":
+            for model, method in (
+                (motion, "fej_pose_jacobian"),
+                (observation, "fej_inverse_pose_jacobian"),
+            ):
+                if not callable(getattr(model, method, None)):
+                    raise ModelError(
+                        f"jacobians='fej' needs {type(model).__name__}.{method} "
+                        "(slam.models.FejMotionModel / FejObservationModel)"
+                    )
         self.x = pose.copy()
         self.x[2] = wrap_angle(float(self.x[2]))
         self.P = pose_cov.copy()
         self.motion = motion
         self.observation = observation
         self.update_form: UpdateForm = update_form
+        self.jacobians: JacobianPolicy = jacobians
         #: incremented by every change of the filter (predict, update, augment)
         self.revision = 0
+        #: the pose this step's Jacobians are evaluated at under FEJ: the last propagated pose
+        #: p_{k|k-1} (kept under both policies; only FEJ reads it)
+        self.lin_pose = self.x[:3].copy()
+        # the one per-landmark record (FEJ only, else None): row s is slot s's first estimate
+        self._lm_first: np.ndarray | None = np.zeros((0, 2)) if jacobians == "fej" else None
+        #: the innovation statistics of the last update (None before the first)
+        self.last_update: UpdateStats | None = None
         self.check_covariance()
 
     # ---- views -------------------------------------------------------------------------
@@ -163,42 +223,105 @@ class EkfSlam:
         other.motion = self.motion
         other.observation = self.observation
         other.update_form = self.update_form
+        other.jacobians = self.jacobians
         other.revision = 0
+        other.lin_pose = self.lin_pose.copy()
+        other._lm_first = None if self._lm_first is None else self._lm_first.copy()
+        other.last_update = self.last_update
         return other
+
+    # ---- the FEJ linearisation records ---------------------------------------------------
+    @property
+    def landmark_first_estimates(self) -> np.ndarray:
+        """Each landmark slot's first estimate (N, 2), a copy; the FEJ linearisation point of
+        its measurement Jacobians. Under ``"standard"`` the current estimates."""
+        return self._first_estimates(np.arange(self.n_landmarks)).copy()
+
+    def _first_estimates(self, slots: np.ndarray) -> np.ndarray:
+        """The first estimates (k, 2) of ``slots`` (FEJ), checked against the map size."""
+        first = self._lm_first
+        if first is None:
+            return self.landmarks[slots]
+        if first.shape[0] != self.n_landmarks:
+            raise ModelError(
+                f"the filter has {first.shape[0]} landmark linearisation records for "
+                f"{self.n_landmarks} landmarks: x was set directly; call reset_linearisation()"
+            )
+        return first[slots]
+
+    def reset_linearisation(self) -> None:
+        """Linearise from here on at the current estimate: :attr:`lin_pose` = the pose and
+        every landmark's first estimate = its estimate (after setting ``x`` and ``P`` by hand,
+        or to start FEJ afresh from a given state)."""
+        self.lin_pose = self.x[:3].copy()
+        if self._lm_first is not None:
+            self._lm_first = self.landmarks.copy()
+
+    def _append_landmark_records(self, new_landmarks: np.ndarray) -> None:
+        """Records of the landmarks just appended to the state (k, 2), in slot order."""
+        if self._lm_first is not None:
+            self._lm_first = np.vstack((self._lm_first, new_landmarks.reshape(-1, 2)))
+
+    def _drop_landmark_records(self, slots: np.ndarray | Sequence[int]) -> None:
+        """Remove the per-landmark records of ``slots`` (what a removal or merge of landmark
+        slots does besides deleting their rows of ``x`` and ``P``; the survivors keep their
+        first estimates and shift down with their rows)."""
+        if self._lm_first is not None:
+            self._lm_first = np.delete(self._lm_first, np.asarray(slots, dtype=np.intp), axis=0)
 
     # ---- Jacobians: the only places the filter linearises ------------------------------
     def propagate(
         self, control: np.ndarray, dt_s: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose after ``control`` and the motion Jacobians ``(new_pose, F_pose (3, 3),
-        F_control (3, k))`` at the current estimate (used by :meth:`predict`)."""
-        return self.motion.predict(self.x[:3], control, dt_s)
+        F_control (3, k))`` (used by :meth:`predict`). ``standard``: at the current estimate;
+        ``fej``: ``F_pose``'s heading column from the two propagated positions,
+        ``J (p_{k+1|k} - p_{k|k-1})`` (:attr:`lin_pose` is ``p_{k|k-1}``); ``F_control`` at the
+        estimate under both (it does not act on the unobservable directions)."""
+        new_pose, f_pose, f_control = self.motion.predict(self.x[:3], control, dt_s)
+        if self.jacobians == "fej":
+            motion = cast(FejMotionModel, self.motion)
+            f_pose = motion.fej_pose_jacobian(self.lin_pose[:2], new_pose[:2])
+        return new_pose, f_pose, f_control
 
     def predict_measurements(
         self, slots: np.ndarray | Sequence[int], pose: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The predicted measurements ``zhat`` (k, 2) of the landmarks ``slots`` seen from
-        ``pose`` (default: the pose estimate) and the Jacobians ``H_pose`` (k, 2, 3),
-        ``H_landmark`` (k, 2, 2) there; the landmarks are at their estimates. Used by
-        :meth:`update`, :meth:`joint_innovation` and the associators' prediction. The slots
-        are not checked here (the callers have)."""
+        """The predicted measurements ``zhat`` (k, 2) of the landmarks ``slots`` and the
+        Jacobians ``H_pose`` (k, 2, 3), ``H_landmark`` (k, 2, 2). ``zhat`` is at the estimates.
+        The Jacobians: ``standard``, at the pose estimate and the landmark estimates; ``fej``,
+        at :attr:`lin_pose` and each landmark's first estimate. With ``pose`` given, ``zhat``
+        and the Jacobians are at that pose and the landmark estimates under both policies (an
+        associator's own linearisation point). Used by :meth:`update`,
+        :meth:`joint_innovation` and the associators' prediction. The slots are not checked
+        here (the callers have)."""
         slots = np.asarray(slots, dtype=np.intp)
         lms = self.x[pair_indices(self.landmark_rows(slots))].reshape(-1, 2)
-        return self.observation.predict_batch(self.x[:3] if pose is None else pose, lms)
+        if pose is not None or self.jacobians == "standard":
+            return self.observation.predict_batch(self.x[:3] if pose is None else pose, lms)
+        first = self._first_estimates(slots)
+        zhat, _, _ = self.observation.predict_batch(self.x[:3], lms)
+        _, h_pose, h_lm = self.observation.predict_batch(self.lin_pose, first)
+        return zhat, h_pose, h_lm
 
     def initialise_landmarks(
         self, z: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """New landmarks from observations ``z`` (k, 2) at the current pose and their Jacobians:
         ``(landmarks (2k,), G_pose (2k, 3), G_z (k, 2, 2))`` (used by :meth:`augment`, one
-        observation at a time in order)."""
+        observation at a time in order). ``fej``: ``G_pose`` at :attr:`lin_pose` and the new
+        landmark's estimate (``[I, J (l - p_{k|k-1})]``), so that the landmark's row of the
+        rotation direction is ``J l``; ``G_z`` at the estimate under both."""
         k = z.shape[0]
         pose = self.x[:3].copy()
         new_x = np.empty(2 * k)
         g_pose = np.empty((2 * k, 3))
         g_z = np.empty((k, 2, 2))
+        fej = cast(FejObservationModel, self.observation) if self.jacobians == "fej" else None
         for i in range(k):
             lm, gp, gz = self.observation.inverse(pose, z[i])
+            if fej is not None:
+                gp = fej.fej_inverse_pose_jacobian(self.lin_pose, lm)
             new_x[2 * i : 2 * i + 2] = lm
             g_pose[2 * i : 2 * i + 2] = gp
             g_z[i] = gz
@@ -215,6 +338,7 @@ class EkfSlam:
         new_pose, f_pose, f_control = self.propagate(control, dt_s)
         self.revision += 1
         self.x[:3] = new_pose
+        self.lin_pose = new_pose.copy()
         p_rr = f_pose @ self.P[:3, :3] @ f_pose.T + f_control @ q @ f_control.T
         self.P[:3, :3] = 0.5 * (p_rr + p_rr.T)
         if self.n_landmarks:
@@ -302,8 +426,16 @@ class EkfSlam:
         self.revision += 1
         # W1 = P H' L^-T, K = W1 L^-1
         w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
-        self.x += w1 @ scipy.linalg.solve_triangular(chol, nu, lower=True)
+        y = scipy.linalg.solve_triangular(chol, nu, lower=True)
+        self.x += w1 @ y
         self.x[2] = wrap_angle(float(self.x[2]))
+        self.last_update = UpdateStats(
+            revision=self.revision,
+            nis=float(y @ y),
+            dof=2 * k,
+            pair_nis=mahalanobis2(nu.reshape(k, 2), blocks2(s, np.arange(0, 2 * k, 2))),
+            logdet=2.0 * float(np.sum(np.log(np.diag(chol)))),
+        )
         if self.update_form == "cholesky":
             self.P -= w1 @ w1.T
         else:
@@ -354,6 +486,7 @@ class EkfSlam:
         self.revision += 1
         self.x = np.concatenate((self.x, new_x))
         self.P = p
+        self._append_landmark_records(new_x)
         return list(range(first, first + k))
 
     # ---- checks ------------------------------------------------------------------------

@@ -126,6 +126,7 @@ def make_scene(
     p[3:, 3:] = np.eye(2 * map_ids.size) * landmark_sigma_m**2
     ekf.x = np.concatenate((estimate, lm_est.reshape(-1)))
     ekf.P = p
+    ekf.reset_linearisation()  # the state was set by hand: linearise at it
 
     z_true, _, _ = (
         model.predict_batch(pose, lms[visible]) if visible.size else (np.zeros((0, 2)), None, None)

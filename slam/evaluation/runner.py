@@ -15,8 +15,10 @@ import numpy as np
 
 from slam.association import apply_association, make_associator
 from slam.association.base import AssociationResult, Scan
-from slam.ekf import EkfSlam, UpdateForm
+from slam.association.prediction import CHI2_2_AUGMENT, CHI2_2_GATE
+from slam.ekf import DEFAULT_JACOBIANS, EkfSlam, JacobianPolicy, UpdateForm
 from slam.errors import SlamError
+from slam.evaluation.consistency import PAIR_NIS_HIGH, PAIR_NIS_LOW
 from slam.evaluation.ideal import TruthLinearisedMotion, TruthLinearisedObservation
 from slam.evaluation.metrics import map_errors, pose_nees
 from slam.evaluation.scoring import OUTCOMES, AssociationScorer
@@ -59,6 +61,18 @@ class RunResult:
     scans_done: int = 0
     assoc_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,), not reproducible
     cpu_time_s: float = 0.0  # process CPU time of the whole run, not reproducible
+    jacobians: str = "standard"  # the filter's Jacobian policy (slam.ekf.JACOBIAN_POLICIES)
+    # innovation statistics per scan (slam.evaluation.consistency), no truth needed:
+    nis: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) joint NIS, NaN if none
+    nis_dof: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,) 2 x pairs
+    pair_nis_sum: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) sum over pairs
+    pair_nis_high: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+    pair_nis_low: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+    # pairings whose own NIS is above the pairing gate chi2(2, 0.99) / the new-landmark gate
+    # chi2(2, 0.999): for `known` (every true match paired) the true matches that a gated
+    # associator could not have paired / would have added again
+    gate_counts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))  # (K, 2)
+    nis_gate: float | None = None  # the individual gate the pairings passed (None: known)
 
     def totals(self) -> dict[str, int]:
         return {name: int(self.outcomes[:, k].sum()) for k, name in enumerate(OUTCOMES)}
@@ -82,6 +96,7 @@ def run_method(
     update_form: UpdateForm = "cholesky",
     ideal_ekf: bool = False,
     on_scan: ScanCallback | None = None,
+    jacobians: JacobianPolicy | None = None,
 ) -> RunResult:
     """Run EKF-SLAM with association ``method`` over ``sim``. A :class:`SlamError` (e.g. a
     :class:`CovarianceError`) or a broken association contract (``ValueError`` from
@@ -92,10 +107,19 @@ def run_method(
     ``ideal_ekf``: linearise at the true state (:mod:`slam.evaluation.ideal`), a diagnostic;
     the result's method is then ``"<method>+ideal"``.
 
+    ``jacobians``: the filter's Jacobian policy (:data:`slam.ekf.JACOBIAN_POLICIES`); None is
+    the library default, or ``"standard"`` with ``ideal_ekf`` (whose Jacobians are the
+    truth's: it cannot be combined with ``"fej"``).
+
     ``on_scan(k, ekf, scan, result)`` is called after scan ``k``'s update (for logging a run:
     it must not modify the filter); ``result.diagnostics.time_s`` is set by then.
     """
     cpu0 = time.process_time()
+    if jacobians is None:
+        jacobians = "standard" if ideal_ekf else DEFAULT_JACOBIANS
+    if ideal_ekf and jacobians != "standard":
+        raise SlamError("the ideal EKF linearises at the truth: it has no Jacobian policy "
+                        f"{jacobians!r} (use 'standard')")
     vehicle = sim.vehicle
     noise = sim.noise
     fov = SensorFov(vehicle.max_range_m, vehicle.front_half_plane)
@@ -111,6 +135,7 @@ def run_method(
         motion,
         observation,
         update_form=update_form,
+        jacobians=jacobians,
     )
     k_scans = len(sim.scans)
     est = np.full((k_scans, 3), np.nan)
@@ -118,6 +143,12 @@ def run_method(
     outcomes = np.zeros((k_scans, len(OUTCOMES)), dtype=np.int64)
     n_pred = np.zeros(k_scans, dtype=np.int64)
     times = np.zeros(k_scans)
+    nis = np.full(k_scans, np.nan)
+    nis_dof = np.zeros(k_scans, dtype=np.int64)
+    pair_sum = np.zeros(k_scans)
+    pair_high = np.zeros(k_scans, dtype=np.int64)
+    pair_low = np.zeros(k_scans, dtype=np.int64)
+    gate_counts = np.zeros((k_scans, 2), dtype=np.int64)
     fallbacks: dict[str, int] = {}
     scorer = AssociationScorer()
     failure: str | None = None
@@ -155,6 +186,14 @@ def run_method(
                     sim.landmarks[[scan.true_ids[i] for i in result.new]],
                 )
             apply_association(ekf, scan, result)
+            if result.pairs and ekf.last_update is not None:
+                st = ekf.last_update
+                nis[k], nis_dof[k] = st.nis, st.dof
+                pair_sum[k] = float(np.sum(st.pair_nis))
+                pair_high[k] = int(np.sum(st.pair_nis > PAIR_NIS_HIGH))
+                pair_low[k] = int(np.sum(st.pair_nis < PAIR_NIS_LOW))
+                gate_counts[k] = (int(np.sum(st.pair_nis > CHI2_2_GATE)),
+                                  int(np.sum(st.pair_nis > CHI2_2_AUGMENT)))
             if ideal_ekf:
                 observation.clear()
             scorer.commit_new(scan.true_ids, result)
@@ -194,4 +233,12 @@ def run_method(
         scans_done=done,
         assoc_time_s=times,
         cpu_time_s=time.process_time() - cpu0,
+        jacobians=jacobians,
+        nis=nis,
+        nis_dof=nis_dof,
+        pair_nis_sum=pair_sum,
+        pair_nis_high=pair_high,
+        pair_nis_low=pair_low,
+        gate_counts=gate_counts,
+        nis_gate=None if method == "known" else CHI2_2_GATE,
     )

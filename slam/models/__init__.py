@@ -1,8 +1,15 @@
 """Motion and observation models of the EKF-SLAM filter."""
 
-from slam.models.motion import BicycleModel, MotionModel, OdometryIncrementModel, UnicycleModel
+from slam.models.motion import (
+    BicycleModel,
+    FejMotionModel,
+    MotionModel,
+    OdometryIncrementModel,
+    UnicycleModel,
+)
 from slam.models.observation import (
     CartesianPointModel,
+    FejObservationModel,
     ObservationModel,
     RangeBearingModel,
     SensorFov,
@@ -11,6 +18,8 @@ from slam.models.observation import (
 __all__ = [
     "BicycleModel",
     "CartesianPointModel",
+    "FejMotionModel",
+    "FejObservationModel",
     "MotionModel",
     "ObservationModel",
     "OdometryIncrementModel",

@@ -3,6 +3,13 @@
 Every model returns the new pose and both Jacobians, ``F_pose = d pose' / d pose`` (3, 3) and
 ``F_control = d pose' / d control`` (3, k), so that the filter propagates the covariance as
 ``F_pose P F_pose' + F_control Q F_control'``. The heading of the returned pose is wrapped.
+
+Every model here moves the robot by an increment fixed in its own frame: ``p' = p + R(th) d(u)``,
+``th' = th + w(u)``, with ``d`` and ``w`` independent of the pose. So the position rows of the
+heading column of ``F_pose`` are ``J R(th) d = J (p' - p)`` with ``J = [[0, -1], [1, 0]]``, and
+the First-Estimates-Jacobian filter (:mod:`slam.ekf`, docs/slam.md) replaces that column by
+``J (p'_{k+1|k} - p_{k|k-1})``, the two propagated position estimates
+(:meth:`fej_pose_jacobian`, the same for the three models).
 """
 
 from __future__ import annotations
@@ -30,6 +37,38 @@ class MotionModel(Protocol):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
+class FejMotionModel(MotionModel, Protocol):
+    """A motion model the First-Estimates-Jacobian filter can use."""
+
+    def fej_pose_jacobian(
+        self, position_before: np.ndarray, position_after: np.ndarray
+    ) -> np.ndarray: ...
+
+
+def increment_fej_pose_jacobian(
+    position_before: np.ndarray, position_after: np.ndarray
+) -> np.ndarray:
+    """``F_pose`` (3, 3) of a motion by an increment fixed in the robot frame, with its heading
+    column evaluated from two position estimates: ``[[1, 0, -(y1 - y0)], [0, 1, x1 - x0],
+    [0, 0, 1]]``, i.e. ``[I, J (p1 - p0); 0, 1]``. With ``p0 = p_{k|k}`` (the updated estimate)
+    it equals the model's own Jacobian at the estimate (to rounding); the FEJ filter passes
+    ``p0 = p_{k|k-1}``, the estimate that the previous propagation produced, so that the
+    rotation direction ``[J p; 1]`` of the state maps onto itself exactly."""
+    dx = float(position_after[0]) - float(position_before[0])
+    dy = float(position_after[1]) - float(position_before[1])
+    return np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+
+
+class _RobotFrameIncrement:
+    """The FEJ propagation Jacobian shared by the models of this module."""
+
+    def fej_pose_jacobian(
+        self, position_before: np.ndarray, position_after: np.ndarray
+    ) -> np.ndarray:
+        """:func:`increment_fej_pose_jacobian`."""
+        return increment_fej_pose_jacobian(position_before, position_after)
+
+
 def _check(pose: np.ndarray, control: np.ndarray, dt_s: float, k: int) -> tuple[np.ndarray, ...]:
     pose = np.asarray(pose, dtype=float)
     control = np.asarray(control, dtype=float)
@@ -44,7 +83,7 @@ def _check(pose: np.ndarray, control: np.ndarray, dt_s: float, k: int) -> tuple[
     return pose, control
 
 
-class BicycleModel:
+class BicycleModel(_RobotFrameIncrement):
     """Bailey's vehicle model (``vehicle_model.m`` of his EKF-SLAM simulator).
 
     control = [speed_mps, steer_rad] (steering angle G of the front wheel):
@@ -92,7 +131,7 @@ def _arc_terms(a: float) -> tuple[float, float, float, float]:
     return f1, f2, (a * c - s) / (a * a), (a * s - (1.0 - c)) / (a * a)
 
 
-class UnicycleModel:
+class UnicycleModel(_RobotFrameIncrement):
     """Differential drive from wheel odometry: control = [v_mps, omega_radps].
 
     The exact arc of constant v and omega over dt: the robot moves ``v dt sin(a)/a`` forward
@@ -131,7 +170,7 @@ class UnicycleModel:
         return new, f_pose, f_control
 
 
-class OdometryIncrementModel:
+class OdometryIncrementModel(_RobotFrameIncrement):
     """Pose increments from odometry: control = [dx_m, dy_m, dtheta_rad] in the previous
     robot frame (``dt_s`` is ignored: the increment already covers the interval)."""
 

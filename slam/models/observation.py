@@ -5,6 +5,14 @@ Each model gives the predicted measurement with its Jacobians ``H_pose`` (2, 3) 
 with ``G_pose`` (2, 3) and ``G_z`` (2, 2), the residual (bearing wrapped), and the
 measurement as a Cartesian point in the robot frame. ``predict_batch`` is the vectorised
 form over n landmarks, used by the shared prediction of the associators.
+
+Both models are functions of the landmark in the robot frame, ``z = m(R(th)' (l - p))``, and
+both inverses are ``l = p + R(th) f(z)``. So ``H_pose [J p; 1] + H_landmark J l = 0`` and
+``H_pose [I; 0] + H_landmark = 0`` at any point (the global rotation and translation are not
+observed), and ``G_pose = [I, J (l - p)]``. The First-Estimates-Jacobian filter evaluates
+``H`` at the propagated pose and each landmark's first estimate (``predict_batch`` there) and
+``G_pose`` at the propagated pose and the new landmark's estimate
+(:meth:`fej_inverse_pose_jacobian`), docs/slam.md.
 """
 
 from __future__ import annotations
@@ -38,6 +46,14 @@ class ObservationModel(Protocol):
     def residual(self, z: np.ndarray, zhat: np.ndarray) -> np.ndarray: ...
 
     def to_robot_xy(self, z: np.ndarray) -> np.ndarray: ...
+
+
+class FejObservationModel(ObservationModel, Protocol):
+    """An observation model the First-Estimates-Jacobian filter can use."""
+
+    def fej_inverse_pose_jacobian(
+        self, pose: np.ndarray, landmark_xy: np.ndarray
+    ) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -95,6 +111,16 @@ class _PointLandmarkModel:
         self, pose: np.ndarray, landmarks_xy: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
+
+    def fej_inverse_pose_jacobian(self, pose: np.ndarray, landmark_xy: np.ndarray) -> np.ndarray:
+        """``G_pose`` (2, 3) of the inverse ``l = p + R(th) f(z)`` expressed through the pose
+        and the landmark it gives: ``[[1, 0, -(ly - y)], [0, 1, lx - x]] = [I, J (l - p)]``.
+        At the pose of :meth:`inverse` it is that method's ``G_pose``; the FEJ filter passes
+        the propagated pose, so that the new landmark's row of the rotation direction is
+        ``J l``."""
+        dx = float(landmark_xy[0]) - float(pose[0])
+        dy = float(landmark_xy[1]) - float(pose[1])
+        return np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx]])
 
 
 class RangeBearingModel(_PointLandmarkModel):

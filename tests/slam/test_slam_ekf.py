@@ -23,6 +23,7 @@ def _hand_filter(form: str = "cholesky") -> EkfSlam:
     )
     ekf.x = np.array([0.0, 0.0, 0.0, 10.0, 0.0])
     ekf.P = np.diag([0.1, 0.1, 0.01, 0.2, 0.2])
+    ekf.reset_linearisation()  # x was set by hand: linearise at it (FEJ = standard here)
     return ekf
 
 
@@ -64,6 +65,7 @@ def _random_filter(rng: np.random.Generator, n_lm: int, form: str, model=None) -
     ekf = EkfSlam(np.zeros(3), np.eye(3) * 0.01, BicycleModel(4.0), model, update_form=form)  # type: ignore[arg-type]
     ekf.x = np.concatenate(([1.0, 2.0, 0.3], rng.uniform(-20, 20, 2 * n_lm)))
     ekf.P = a @ a.T + 0.05 * np.eye(n)
+    ekf.reset_linearisation()
     return ekf
 
 

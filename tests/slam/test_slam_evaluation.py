@@ -75,7 +75,10 @@ def test_scorer() -> None:
 
 
 def test_known_association_is_consistent_in_low_noise(short_world) -> None:
-    runs = [run_method(_sim(short_world, r), "known", run_index=r) for r in range(5)]
+    runs = [
+        run_method(_sim(short_world, r), "known", run_index=r, jacobians="standard")
+        for r in range(5)
+    ]
     s = summarize(runs, short_world[0])
     lo, hi = nees_bounds(5)
     assert (round(lo, 4), round(hi, 4)) == (1.2524, 5.4977)
@@ -94,7 +97,10 @@ def test_known_association_is_consistent_in_low_noise(short_world) -> None:
 
 
 def test_nn_on_the_same_runs(short_world) -> None:
-    runs = [run_method(_sim(short_world, r), "nn", run_index=r) for r in range(5)]
+    runs = [
+        run_method(_sim(short_world, r), "nn", run_index=r, jacobians="standard")
+        for r in range(5)
+    ]
     s = summarize(runs, short_world[0])
     assert s.outcomes == {"tp": 13090, "fp": 0, "false_new": 18, "discarded": 127, "tn": 410}
     assert s.observations == 13645  # the same observations as known: a paired comparison
@@ -138,7 +144,10 @@ def test_ideal_ekf_separates_linearisation_from_association(short_world) -> None
     linearised at the truth (the ideal EKF oracle) it is consistent. So the inconsistency of
     ``known`` is the EKF's own, not the association's nor a bug."""
     high = LOW_NOISE.scaled(10.0, "high")
-    plain = [run_method(_sim(short_world, r, high), "known", run_index=r) for r in range(5)]
+    plain = [
+        run_method(_sim(short_world, r, high), "known", run_index=r, jacobians="standard")
+        for r in range(5)
+    ]
     ideal = [
         run_method(_sim(short_world, r, high), "known", run_index=r, ideal_ekf=True)
         for r in range(5)

@@ -72,11 +72,25 @@ def test_world_config_is_checked(cfg: WorldConfig, match: str) -> None:
 def test_experiment_config_checks_and_tasks() -> None:
     cfg = ExperimentConfig(runs=2, noises=("low", "high"), methods=("known", "nn+ideal"))
     cfg.check()
+    # the ideal EKF has no Jacobian policy: it runs once, under standard
+    assert cfg.cells() == [("standard", "known"), ("standard", "nn+ideal"), ("fej", "known")]
     tasks = cfg.tasks()
-    assert len(tasks) == 8
-    assert tasks[:3] == [
-        Task("low", 0, "known"), Task("low", 0, "nn+ideal"), Task("low", 1, "known")
+    assert len(tasks) == 12
+    assert tasks[:4] == [
+        Task("low", 0, "known", "standard"), Task("low", 0, "nn+ideal", "standard"),
+        Task("low", 0, "known", "fej"), Task("low", 1, "known", "standard"),
     ]
+    one = ExperimentConfig(runs=2, noises=("low", "high"), methods=("known", "nn+ideal"),
+                           filters=("standard",))
+    assert len(one.tasks()) == 8 and {t.filter for t in one.tasks()} == {"standard"}
+    with pytest.raises(ExperimentConfigError, match="unknown filter 'ideal'"):
+        ExperimentConfig(filters=("ideal",)).check()
+    with pytest.raises(ExperimentConfigError, match="a filter is given twice"):
+        ExperimentConfig(filters=("fej", "fej")).check()
+    with pytest.raises(ExperimentConfigError, match="no cells"):
+        ExperimentConfig(methods=("known+ideal",), filters=("fej",)).check()
+    with pytest.raises(ExperimentConfigError, match="filter_noise_scale must be"):
+        ExperimentConfig(filter_noise_scale=(1.0, 0.0)).check()
     assert split_method("nn+ideal") == ("nn", True) and split_method("jcbb") == ("jcbb", False)
     with pytest.raises(ExperimentConfigError, match="runs must be >= 1"):
         ExperimentConfig(runs=0).check()
@@ -107,18 +121,29 @@ def test_seeds_differ_per_noise_and_run_and_not_per_method(short_world) -> None:
     np.testing.assert_array_equal(ideal.true_poses, a.true_poses)
 
 
-def test_aggregate_groups_by_noise_and_method(short_world) -> None:
-    cfg = ExperimentConfig(runs=2, noises=("low",), methods=("nn", "known"), seed=1)
-    results = [run_task(short_world, t.noise, t.run_index, t.method, cfg.seed) for t in cfg.tasks()]
+def test_aggregate_groups_by_filter_noise_and_method(short_world) -> None:
+    cfg = ExperimentConfig(runs=2, noises=("low",), methods=("nn", "known"), seed=1,
+                           filters=("standard", "fej"))
+    results = [
+        run_task(short_world, t.noise, t.run_index, t.method, cfg.seed, jacobians=t.filter)
+        for t in cfg.tasks()
+    ]
     agg = aggregate(cfg, short_world, list(reversed(results)))  # any order
-    assert list(agg.summaries) == [("low", "nn"), ("low", "known")]
-    assert agg.example_runs[("low", "known")].run_index == 0
-    assert agg.summaries[("low", "known")].n_runs == 2 and agg.failures == []
-    assert agg.summaries[("low", "known")].outcomes["fp"] == 0
+    assert list(agg.summaries) == [
+        ("standard", "low", "nn"), ("standard", "low", "known"),
+        ("fej", "low", "nn"), ("fej", "low", "known"),
+    ]
+    assert agg.example_runs[("fej", "low", "known")].run_index == 0
+    assert agg.example_runs[("fej", "low", "known")].jacobians == "fej"
+    known = agg.summaries[("standard", "low", "known")]
+    assert known.n_runs == 2 and agg.failures == [] and known.jacobians == "standard"
+    assert known.outcomes["fp"] == 0
+    # paired: the same truth and observations in both filters
+    assert agg.summaries[("fej", "low", "known")].outcomes == known.outcomes
     failed = replace(results[1], failure="scan 3: CovarianceError: x")
     agg = aggregate(cfg, short_world, [results[0], failed, *results[2:]])
-    assert agg.failures == ["low/known/run 0: scan 3: CovarianceError: x"]
-    with pytest.raises(ExperimentConfigError, match="low/nn: 1 results for 2 runs"):
+    assert agg.failures == ["standard/low/known/run 0: scan 3: CovarianceError: x"]
+    with pytest.raises(ExperimentConfigError, match="standard/low/nn: 1 results for 2 runs"):
         aggregate(cfg, short_world, results[1:])
 
 

@@ -38,6 +38,7 @@ def _random_filter(rng: np.random.Generator, n_lm: int, form: str = "cholesky", 
     ekf.x = np.concatenate(([1.0, 2.0, 0.3], rng.uniform(-20, 20, 2 * n_lm)))
     a = rng.normal(size=(n, n)) * 0.1
     ekf.P = a @ a.T + 0.05 * np.eye(n)
+    ekf.reset_linearisation()
     return ekf
 
 

@@ -334,6 +334,7 @@ def test_cartesian_point_observations_work_the_same() -> None:
         xy_ekf = EkfSlam(ekf.pose.copy(), ekf.pose_cov.copy(), BicycleModel(4.0),
                          CartesianPointModel())
         xy_ekf.x, xy_ekf.P = ekf.x.copy(), ekf.P.copy()
+        xy_ekf.reset_linearisation()
         xy_scan = Scan(z=z_xy, noise_cov=covs)
         for key, (f, sc) in {"rb": (ekf, scan), "xy": (xy_ekf, xy_scan)}.items():
             res = LsdaAssociator().associate(f, sc)

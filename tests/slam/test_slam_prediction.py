@@ -32,6 +32,7 @@ def _filter(model=None, n_lm: int = 15, seed: int = 1) -> EkfSlam:
     ekf = EkfSlam(np.zeros(3), np.eye(3) * 0.01, BicycleModel(4.0), model)
     ekf.x = np.concatenate(([1.0, -1.0, 0.4], rng.uniform(-40, 40, 2 * n_lm)))
     ekf.P = a @ a.T + 0.02 * np.eye(n)
+    ekf.reset_linearisation()
     return ekf
 
 
