@@ -18,17 +18,21 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
+from slam.ekf import JACOBIAN_POLICIES, JacobianPolicy
 from slam.errors import MapFileError, SlamError
 from slam.evaluation import MethodSummary, RunResult, nees_bounds
 from slam.evaluation import experiment as ex
+from slam.evaluation.consistency import PAIR_NIS_HIGH
 from slam.evaluation.experiment import (
+    DEFAULT_BLIND_S,
     DEFAULT_DENSITY_PER_KM2,
     DEFAULT_MAP_SEED,
     STRESS_DENSITY_PER_KM2,
+    Cell,
     World,
 )
 from slam.sim import NOISE_LEVELS, parse_points_csv
@@ -40,6 +44,7 @@ __all__ = [
     "STRESS_DENSITY_PER_KM2",
     "PaperConfig",
     "PaperResult",
+    "output_names",
     "parse_list",
     "read_points",
     "report_markdown",
@@ -68,11 +73,16 @@ class PaperConfig:
     workers: int = 2  # 0: in this process, no Dask
     scheduler: str | None = None
     method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    filters: tuple[str, ...] = JACOBIAN_POLICIES
+    scenario: str = "paper"
+    blind_s: float = DEFAULT_BLIND_S
+    filter_noise_scale: tuple[float, float] = (1.0, 1.0)
 
     def experiment(self) -> ex.ExperimentConfig:
         return ex.ExperimentConfig(
             runs=self.runs, noises=self.noises, methods=self.methods, seed=self.seed,
-            method_options=self.method_options,
+            method_options=self.method_options, filters=self.filters,
+            filter_noise_scale=self.filter_noise_scale,
         )
 
     def check(self) -> None:
@@ -100,6 +110,8 @@ def world_config(
     route_waypoints: int | None = None,
     density_per_km2: float = DEFAULT_DENSITY_PER_KM2,
     map_seed: int = DEFAULT_MAP_SEED,
+    scenario: str = "paper",
+    blind_s: float = DEFAULT_BLIND_S,
 ) -> ex.WorldConfig:
     """The world of the files: the route from ``waypoints_file``, else from ``FILE_wp.csv``
     next to a ``map_file`` named ``FILE_lm.csv``, else Bailey's; the landmarks from
@@ -114,6 +126,7 @@ def world_config(
     return ex.WorldConfig(
         landmarks=landmarks, map_source=str(map_file), waypoints=waypoints,
         route_waypoints=route_waypoints, density_per_km2=density_per_km2, map_seed=map_seed,
+        scenario=scenario, blind_s=blind_s,
     )
 
 
@@ -121,7 +134,7 @@ def _world(cfg: PaperConfig) -> World:
     return ex.build_world(
         world_config(
             cfg.map_file, cfg.waypoints_file, cfg.route_waypoints, cfg.density_per_km2,
-            cfg.map_seed,
+            cfg.map_seed, cfg.scenario, cfg.blind_s,
         )
     )
 
@@ -133,6 +146,8 @@ def run_task_one_thread(
     method: str,
     seed: int,
     options: dict[str, Any] | None = None,
+    jacobians: JacobianPolicy | None = None,
+    filter_noise_scale: tuple[float, float] = (1.0, 1.0),
 ) -> RunResult:
     """:func:`slam.evaluation.experiment.run_task` with BLAS on one thread whatever the
     worker's environment: the same numbers on any worker, and no oversubscription of the
@@ -140,7 +155,9 @@ def run_task_one_thread(
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return ex.run_task(world, noise, run_index, method, seed, options)
+        return ex.run_task(
+            world, noise, run_index, method, seed, options, jacobians, filter_noise_scale
+        )
 
 
 @dataclass(frozen=True)
@@ -172,8 +189,8 @@ def cores_available() -> int:
 class PaperResult:
     config: PaperConfig
     world: World
-    summaries: dict[tuple[str, str], MethodSummary]
-    example_runs: dict[tuple[str, str], RunResult]  # run 0 of each (noise, method)
+    summaries: dict[Cell, MethodSummary]  # per (filter, noise, method)
+    example_runs: dict[Cell, RunResult]  # run 0 of each (filter, noise, method)
     failures: list[str]
     wall_time_s: float
     cpu_time_s: float
@@ -189,7 +206,8 @@ def _run_local(
     tasks = cfg.experiment().tasks()
     gen = (
         run_task_one_thread(
-            world, t.noise, t.run_index, t.method, cfg.seed, cfg.method_options.get(t.method)
+            world, t.noise, t.run_index, t.method, cfg.seed, cfg.method_options.get(t.method),
+            _policy(t.filter), cfg.filter_noise_scale,
         )
         for t in tasks
     )
@@ -230,7 +248,8 @@ def _run_dask(
         futures = [
             client.submit(
                 run_task_one_thread, world_f, t.noise, t.run_index, t.method, cfg.seed,
-                cfg.method_options.get(t.method), pure=False,
+                cfg.method_options.get(t.method), _policy(t.filter), cfg.filter_noise_scale,
+                pure=False,
             )
             for t in cfg.experiment().tasks()
         ]
@@ -240,6 +259,12 @@ def _run_dask(
         if cluster is not None:
             cluster.close()
     return out, used
+
+
+def _policy(name: str) -> JacobianPolicy:
+    if name not in JACOBIAN_POLICIES:
+        raise SlamError(f"unknown filter {name!r} (known: {', '.join(JACOBIAN_POLICIES)})")
+    return cast(JacobianPolicy, name)
 
 
 def tqdm_progress(items: Iterable[Any], total: int) -> Iterable[Any]:
@@ -269,14 +294,69 @@ def _fmt(v: float, digits: int = 3) -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
+def output_names(noises: Sequence[str], filters: Sequence[str]) -> list[str]:
+    """The files :func:`write_outputs` writes for these noise levels and filters."""
+    names = ["results.json", "report.md"]
+    for f in filters:
+        names += [f"nees_{f}_{n}.png" for n in noises]
+        names += [f"nis_{f}_{n}.png" for n in noises]
+        names.append(f"map_{f}.png")
+    if len(filters) > 1:
+        names.append("nees_filters.png")
+    names.append("map_lm.csv")
+    return names
+
+
+def time_windows(world: World) -> list[tuple[float, float, str]]:
+    """The report's time windows (start, end, label), in route time: the paper's (the first
+    30 s, to 100 s, to 208 s, and back near the start), or around the blind-loop's blind
+    stretch and re-entry."""
+    end = world.visibility.counts.size * world.vehicle.observe_dt_s
+    if world.blind is None:
+        cuts = [(0.0, 30.0, ""), (30.0, 100.0, ""), (100.0, 208.0, ""),
+                (208.0, end, " (back near the start)")]
+    else:
+        b = world.blind
+        cuts = [(0.0, 30.0, ""), (30.0, b.start_s, ""), (b.start_s, b.reentry_s, " (blind)"),
+                (b.reentry_s, b.reentry_s + 10.0, " (re-entry)"), (b.reentry_s + 10.0, end, "")]
+    out = []
+    for lo, hi, note in cuts:
+        hi = min(hi, end)
+        if hi > lo:
+            out.append((lo, hi, f"{lo:.0f}-{hi:.0f} s{note}"))
+    return out
+
+
+def window_table(s: MethodSummary, lo: float, hi: float, dt_scan: float,
+                 windows: list[tuple[float, float, str]]) -> list[tuple[float, float]]:
+    """(inside fraction, median) of the run-averaged NEES in each window."""
+    t = dt_scan * np.arange(1, s.mean_nees.size + 1)
+    out = []
+    for a, b, _ in windows:
+        m = s.mean_nees[(t > a) & (t <= b + 1e-9)]
+        m = m[~np.isnan(m)]
+        if m.size == 0:
+            out.append((math.nan, math.nan))
+        else:
+            out.append((float(np.mean((m >= lo) & (m <= hi))), float(np.median(m))))
+    return out
+
+
 def results_dict(res: PaperResult) -> dict[str, Any]:
     cfg, world = res.config, res.world
     lo, hi = nees_bounds(cfg.runs)
+    dt_scan = world.vehicle.observe_dt_s
+    windows = time_windows(world)
+    blind = world.blind
     return {
         "config": {
             "runs": cfg.runs,
             "noises": list(cfg.noises),
             "methods": list(cfg.methods),
+            "filters": list(cfg.filters),
+            "scenario": cfg.scenario,
+            "blind_s": cfg.blind_s if cfg.scenario == "blind-loop" else None,
+            "filter_noise_scale": list(cfg.filter_noise_scale),
             "seed": cfg.seed,
             "map": world.description,
             "map_file": str(cfg.map_file) if cfg.map_file else None,
@@ -298,6 +378,7 @@ def results_dict(res: PaperResult) -> dict[str, Any]:
                 "fraction_30_or_more": float(np.mean(world.visibility.counts >= 30)),
             },
             "vehicle": world.vehicle.__dict__,
+            "blind": None if blind is None else blind.__dict__,
         },
         "nees_bounds": {"lower": lo, "upper": hi, "confidence": 0.95, "dof": 3},
         "noise": {
@@ -308,7 +389,16 @@ def results_dict(res: PaperResult) -> dict[str, Any]:
             }
             for n in cfg.noises
         },
-        "results": {f"{n}/{m}": s.to_dict() for (n, m), s in res.summaries.items()},
+        "results": {
+            f"{f}/{n}/{m}": {
+                **s.to_dict(),
+                "time_windows": [
+                    {"label": w[2], "start_s": w[0], "end_s": w[1], "inside": a, "median": b}
+                    for w, (a, b) in zip(windows, window_table(s, lo, hi, dt_scan, windows))
+                ],
+            }
+            for (f, n, m), s in res.summaries.items()
+        },
         "failures": res.failures,
         "wall_time_s": res.wall_time_s,
         "parallelism": {
@@ -317,43 +407,119 @@ def results_dict(res: PaperResult) -> dict[str, Any]:
             "where": res.parallelism.where,
         },
         "runs_cpu_time_s": sum(s.cpu_time_s_total for s in res.summaries.values()),
+        "cpu_time_s_per_filter": {
+            f: sum(s.cpu_time_s_total for (g, _, _), s in res.summaries.items() if g == f)
+            for f in cfg.filters
+        },
         "driver_cpu_time_s": res.cpu_time_s,
     }
+
+
+def nis_warnings(res: PaperResult) -> list[str]:
+    """One line per cell whose NIS (no truth used) says the filter is not consistent."""
+    out = []
+    for (f, n, m), s in res.summaries.items():
+        v = s.nis_verdict
+        if v is not None and v.warning is not None:
+            out.append(f"{f}/{n}/{m}: {v.warning}")
+    return out
 
 
 def report_markdown(res: PaperResult) -> str:
     cfg, world = res.config, res.world
     lo, hi = nees_bounds(cfg.runs)
     v = world.visibility
+    dt_scan = world.vehicle.observe_dt_s
     lines = [
         "# The paper's experiment: NEES consistency of data association methods",
         "",
         f"- {cfg.runs} Monte Carlo runs per noise level, seed {cfg.seed}; methods: "
-        f"{', '.join(cfg.methods)}; every method sees the same truth in run i (paired).",
-        f"- {world.description}; route {world.route.length_m():.0f} m, "
+        f"{', '.join(cfg.methods)}; filters: {', '.join(cfg.filters)}; every method and filter "
+        "sees the same truth in run i (paired).",
+        f"- Scenario {cfg.scenario}: {world.description}; route {world.route.length_m():.0f} m, "
         f"{world.route.n_steps} control steps of {world.vehicle.control_dt_s} s, "
         f"{v.counts.size} scans every {world.vehicle.observe_dt_s:g} s.",
         f"- Landmarks visible per scan: min {v.min}, mean {v.mean:.1f}, max {v.max} "
         f"({100 * v.fraction_between(8, 20):.1f} % of scans with 8 to 20).",
         f"- Pose NEES averaged over the N = {cfg.runs} runs at each scan step; 95 % bounds "
         f"chi2.ppf([0.025, 0.975], {3 * cfg.runs}) / {cfg.runs} = [{lo:.4f}, {hi:.4f}].",
+        "- Filters: `standard` linearises at the estimate; `fej` is the First-Estimates-"
+        "Jacobian EKF (docs/slam.md). `NAME+ideal` (the Jacobians at the truth) runs under "
+        "`standard` only.",
         "- *Above* the bounds = optimistic (over-confident), *below* = conservative: the "
         "standard meanings. The paper uses these two words the other way round.",
         f"- Wall time {res.wall_time_s:.1f} s; the tasks ran {res.parallelism.where} "
         f"({res.parallelism.task_threads} thread(s)).",
+    ]
+    if cfg.filter_noise_scale != (1.0, 1.0):
+        a, b = cfg.filter_noise_scale
+        lines.append(f"- The filters assume {a:g} Q and {b:g} R (the truth: Q and R).")
+    warnings = nis_warnings(res)
+    lines += ["", "## Warnings from the NIS (no truth used)", ""]
+    lines += [f"- {w}" for w in warnings] or ["- none: every cell's NIS is consistent"]
+    lines += [
         "",
         "## NEES: fraction of steps inside / above / below the bounds",
         "",
-        "| noise | method | inside | above (optimistic) | below (conservative) "
-        "| median NEES | failed runs |",
-        "|---|---|---|---|---|---|---|",
+        "vs known: the inside fraction minus `known`'s in the same filter and noise level "
+        "(points).",
+        "",
+        "| filter | noise | method | inside | above (optimistic) | below (conservative) "
+        "| median NEES | vs known | failed runs |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for (n, m), s in res.summaries.items():
-        f = s.fractions
-        med = s.median_nees
+    for (f, n, m), s in res.summaries.items():
+        fr = s.fractions
+        known = res.summaries.get((f, n, "known"))
+        vs = "" if known is None else f"{100 * (fr.inside - known.fractions.inside):+.1f}"
         lines.append(
-            f"| {n} | {m} | {f.inside:.3f} | {f.above:.3f} | {f.below:.3f} | {_fmt(med, 2)} "
-            f"| {s.n_failed} |"
+            f"| {f} | {n} | {m} | {fr.inside:.3f} | {fr.above:.3f} | {fr.below:.3f} "
+            f"| {_fmt(s.median_nees, 2)} | {vs} | {s.n_failed} |"
+        )
+    windows = time_windows(world)
+    lines += [
+        "",
+        "## NEES over time windows: inside fraction / median",
+        "",
+        "| filter | noise | method | " + " | ".join(w[2] for w in windows) + " |",
+        "|---|---|---|" + "---|" * len(windows),
+    ]
+    for (f, n, m), s in res.summaries.items():
+        cells = window_table(s, lo, hi, dt_scan, windows)
+        lines.append(
+            f"| {f} | {n} | {m} | "
+            + " | ".join(f"{_fmt(a, 2)} / {_fmt(b, 1)}" for a, b in cells) + " |"
+        )
+    lines += [
+        "",
+        "## NIS: consistency without the truth",
+        "",
+        "Joint NIS of every update (2k degrees of freedom for k pairings). NIS/dof: all updates "
+        "of all runs (consistent: 1 for `known`; 0.953 for gated pairings, a chi-square "
+        "truncated at chi2(2, 0.99)). MC inside: fraction of the scan steps whose NIS summed "
+        f"over the runs is inside its 95 % bounds. Windows: each run's "
+        f"{_first(res).nis_window_s:g} s windows inside / above / below their bounds (2.5 % "
+        "above and below expected). Pairings: each pairing's own NIS, its mean (2 or 1.907 "
+        f"gated), the fraction above chi2(2, 0.975) = {PAIR_NIS_HIGH:.2f} (0.025, or 0.015 "
+        "gated), above the pairing gate chi2(2, 0.99) and above the new-landmark gate "
+        "chi2(2, 0.999) (for `known`, whose pairings are all the true matches: 0.01 and "
+        "0.001 of a consistent filter).",
+        "",
+        "| filter | noise | method | NIS/dof (consistent) | MC inside | windows in / above / below "
+        "| pairing NIS mean | > 97.5 % | > gate | > new gate | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (f, n, m), s in res.summaries.items():
+        vd = s.nis_verdict
+        if vd is None:
+            continue
+        mc = s.mc_nis_fractions()
+        lines.append(
+            f"| {f} | {n} | {m} | {_fmt(vd.per_dof)} ({vd.expected:.3f}) | {_fmt(mc.inside, 2)} "
+            f"| {_fmt(vd.windows_inside, 2)} / {_fmt(vd.windows_above, 2)} / "
+            f"{_fmt(vd.windows_below, 2)} | {_fmt(s.pair_nis_mean, 2)} "
+            f"| {_fmt(s.pair_nis_high, 4)} | {_fmt(s.pair_over_gate, 4)} "
+            f"| {_fmt(s.pair_over_augment, 5)} | {vd.verdict} |"
         )
     lines += [
         "",
@@ -363,46 +529,82 @@ def report_markdown(res: PaperResult) -> str:
         "mapped landmark added again (duplicate); discarded = between the gates; TN = new and "
         "added. Right scans: every observation TP or TN.",
         "",
-        "| noise | method | observations | TP | FP | false new | discarded | TN "
+        "| filter | noise | method | observations | TP | FP | false new | discarded | TN "
         "| right scans | duplicates at end |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for (n, m), s in res.summaries.items():
+    for (f, n, m), s in res.summaries.items():
         lines.append(
-            f"| {n} | {m} | {s.observations} | {s.rate('tp'):.4f} | {s.rate('fp'):.4f} "
+            f"| {f} | {n} | {m} | {s.observations} | {s.rate('tp'):.4f} | {s.rate('fp'):.4f} "
             f"| {s.rate('false_new'):.4f} | {s.rate('discarded'):.4f} | {s.rate('tn'):.4f} "
             f"| {s.right_scan_fraction:.3f} | {s.duplicates_mean:.2f} |"
         )
+    if world.blind is not None:
+        bw = world.blind
+        lines += [
+            "",
+            f"## Re-entry after the blind stretch ({bw.start_s:.1f}-{bw.reentry_s:.1f} s)",
+            "",
+            "Pose error at the re-entry (median / 90th percentile over the runs); FP and false "
+            "new per run in the 20 s after it; runs with a wrong pairing there; recovery: the "
+            "time after the re-entry from which the run-averaged NEES stays inside the bounds "
+            "for 5 s ('never': not before the end); median NEES in the 10 s before the blind "
+            "stretch and in the last 10 s.",
+            "",
+            "| filter | noise | method | position error (m) | heading error (deg) | FP per run "
+            "| false new per run | runs with FP | recovery (s) | NEES before / end "
+            "| duplicates | map error (m) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for (f, n, m), s in res.summaries.items():
+            r = s.reentry
+            if r is None:
+                continue
+            rec = "never" if r.recovery_s is None else f"{r.recovery_s:.1f}"
+            lines.append(
+                f"| {f} | {n} | {m} | {_fmt(r.position_error_median_m, 1)} / "
+                f"{_fmt(r.position_error_p90_m, 1)} | {_fmt(r.heading_error_median_deg, 1)} / "
+                f"{_fmt(r.heading_error_p90_deg, 1)} | {r.fp_per_run:.1f} "
+                f"| {r.false_new_per_run:.1f} | {r.runs_with_fp} of {s.n_runs} | {rec} "
+                f"| {_fmt(r.median_nees_before, 1)} / {_fmt(r.median_nees_end, 1)} "
+                f"| {s.duplicates_mean:.1f} | {s.map_error_mean_m:.2f} |"
+            )
     lines += [
         "",
         "## Accuracy",
         "",
-        "| noise | method | position RMSE (m) | heading RMSE (deg) | mean map error (m) |",
-        "|---|---|---|---|---|",
+        "| filter | noise | method | position RMSE (m) | heading RMSE (deg) | mean map error (m) |",
+        "|---|---|---|---|---|---|",
     ]
-    for (n, m), s in res.summaries.items():
+    for (f, n, m), s in res.summaries.items():
         lines.append(
-            f"| {n} | {m} | {s.position_rmse_m:.3f} | {s.heading_rmse_deg:.3f} "
+            f"| {f} | {n} | {m} | {s.position_rmse_m:.3f} | {s.heading_rmse_deg:.3f} "
             f"| {s.map_error_mean_m:.3f} |"
         )
     lines += [
         "",
         "## Time per scan of associate() (measured, not reproducible bit for bit)",
         "",
-        "| noise | method | mean (ms) | median (ms) | p95 (ms) | CPU of all runs (s) | fallbacks |",
-        "|---|---|---|---|---|---|---|",
+        "| filter | noise | method | mean (ms) | median (ms) | p95 (ms) | CPU of all runs (s) "
+        "| fallbacks |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for (n, m), s in res.summaries.items():
+    for (f, n, m), s in res.summaries.items():
         fb = ", ".join(f"{k}: {v}" for k, v in sorted(s.fallbacks.items())) or "-"
         lines.append(
-            f"| {n} | {m} | {s.time_per_scan_ms_mean:.3f} | {s.time_per_scan_ms_median:.3f} "
-            f"| {s.time_per_scan_ms_p95:.3f} | {s.cpu_time_s_total:.1f} | {fb} |"
+            f"| {f} | {n} | {m} | {s.time_per_scan_ms_mean:.3f} "
+            f"| {s.time_per_scan_ms_median:.3f} | {s.time_per_scan_ms_p95:.3f} "
+            f"| {s.cpu_time_s_total:.1f} | {fb} |"
         )
     total_cpu = sum(s.cpu_time_s_total for s in res.summaries.values())
     par = res.parallelism
+    per_filter = ", ".join(
+        f"{f} {sum(s.cpu_time_s_total for (g, _, _), s in res.summaries.items() if g == f):.0f} s"
+        for f in cfg.filters
+    )
     lines += [
         "",
-        f"CPU time of all runs: {total_cpu:.0f} s. Measured: the tasks ran on "
+        f"CPU time of all runs: {total_cpu:.0f} s ({per_filter}). Measured: the tasks ran on "
         f"{par.task_threads} thread(s) {par.where}; this process may use "
         f"{par.cores_available} core(s) (os.sched_getaffinity). With {par.parallel} task(s) at "
         f"a time on fully available cores that is {total_cpu / par.parallel:.0f} s of wall "
@@ -413,18 +615,25 @@ def report_markdown(res: PaperResult) -> str:
         lines += ["", "## Failed runs", ""] + [f"- {f}" for f in res.failures]
     lines += [
         "",
-        "Plots: `nees_low.png`, `nees_high.png` (NEES per step, log scale, bounds dashed), "
-        "`map.png` (run 0: estimated map and path against the truth). Every number: "
-        "`results.json`.",
+        "Plots: `nees_<filter>_<noise>.png` (NEES per step, log scale, bounds dashed), "
+        "`nis_<filter>_<noise>.png` (NIS per dof summed over the runs, with its bounds), "
+        "`map_<filter>.png` (run 0: estimated map and path against the truth)"
+        + (", `nees_filters.png` (the filters side by side)" if len(cfg.filters) > 1 else "")
+        + ". Every number: `results.json`.",
         "",
     ]
     return "\n".join(lines)
 
 
+def _first(res: PaperResult) -> MethodSummary:
+    return next(iter(res.summaries.values()))
+
+
 def write_outputs(res: PaperResult, out_dir: Path) -> list[Path]:
-    """Write report.md, results.json, nees_<noise>.png, map.png and map_lm.csv."""
+    """Write the files of :func:`output_names`."""
     from hil import plots
 
+    cfg = res.config
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     p = out_dir / "results.json"
@@ -433,23 +642,41 @@ def write_outputs(res: PaperResult, out_dir: Path) -> list[Path]:
     p = out_dir / "report.md"
     p.write_text(report_markdown(res), encoding="utf-8")
     written.append(p)
-    lo, hi = nees_bounds(res.config.runs)
+    lo, hi = nees_bounds(cfg.runs)
     dt_scan = res.world.vehicle.observe_dt_s
-    for n in res.config.noises:
-        curves = {m: res.summaries[(n, m)].mean_nees for m in res.config.methods}
-        p = out_dir / f"nees_{n}.png"
-        plots.plot_nees(curves, lo, hi, dt_scan, f"{n} noise, N = {res.config.runs}", p)
+    blind = res.world.blind
+    marks = None if blind is None else (blind.start_s, blind.reentry_s)
+    map_noise = "high" if "high" in cfg.noises else cfg.noises[0]
+    for f in cfg.filters:
+        methods = [m for g, m in cfg.experiment().cells() if g == f]
+        for n in cfg.noises:
+            curves = {m: res.summaries[(f, n, m)].mean_nees for m in methods}
+            p = out_dir / f"nees_{f}_{n}.png"
+            plots.plot_nees(curves, lo, hi, dt_scan, f"{f} filter, {n} noise, N = {cfg.runs}",
+                            p, marks=marks)
+            written.append(p)
+            p = out_dir / f"nis_{f}_{n}.png"
+            plots.plot_nis(
+                {m: res.summaries[(f, n, m)] for m in methods}, dt_scan,
+                f"{f} filter, {n} noise, N = {cfg.runs}", p, marks=marks,
+            )
+            written.append(p)
+        p = out_dir / f"map_{f}.png"
+        plots.plot_maps(
+            {m: res.example_runs[(f, map_noise, m)] for m in methods},
+            res.world.landmarks,
+            res.world.route.poses,
+            f"{f} filter, run 0, {map_noise} noise",
+            p,
+        )
         written.append(p)
-    noise = "high" if "high" in res.config.noises else res.config.noises[0]
-    p = out_dir / "map.png"
-    plots.plot_maps(
-        {m: res.example_runs[(noise, m)] for m in res.config.methods},
-        res.world.landmarks,
-        res.world.route.poses,
-        f"run 0, {noise} noise",
-        p,
-    )
-    written.append(p)
+    if len(cfg.filters) > 1:
+        p = out_dir / "nees_filters.png"
+        plots.plot_nees_filters(
+            {(f, n, m): s.mean_nees for (f, n, m), s in res.summaries.items()},
+            cfg.noises, lo, hi, dt_scan, f"N = {cfg.runs}", p, marks=marks,
+        )
+        written.append(p)
     p = out_dir / "map_lm.csv"
     p.write_text("x,y\n" + "".join(f"{x:.6f},{y:.6f}\n" for x, y in res.world.landmarks))
     written.append(p)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from filterpy.stats import covariance_ellipse  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 
-from slam.evaluation import RunResult  # noqa: E402
+from slam.evaluation import MethodSummary, RunResult  # noqa: E402
 
 #: a fixed colour per method, so that every figure reads the same
 METHOD_COLOURS = {
@@ -32,6 +32,12 @@ def _colour(method: str, i: int) -> str:
     return METHOD_COLOURS.get(method, f"C{i % 10}")
 
 
+def _mark(ax: plt.Axes, marks: tuple[float, float] | None) -> None:
+    """Shade the blind stretch (start, re-entry) of the blind-loop scenario."""
+    if marks is not None:
+        ax.axvspan(marks[0], marks[1], color="0.85", alpha=0.6, lw=0, label="sensor blind")
+
+
 def plot_nees(
     curves: Mapping[str, np.ndarray],
     lower: float,
@@ -39,10 +45,12 @@ def plot_nees(
     dt_s: float,
     title: str,
     path: Path,
+    marks: tuple[float, float] | None = None,
 ) -> None:
     """Average pose NEES per scan step per method, log y axis, the bounds dashed (like the
-    paper's Figs. 6 and 7)."""
+    paper's Figs. 6 and 7); ``marks`` shades the blind stretch."""
     fig, ax = plt.subplots(figsize=(9, 4.5), dpi=110)
+    _mark(ax, marks)
     for i, (method, curve) in enumerate(curves.items()):
         t = np.arange(1, curve.size + 1) * dt_s
         ax.plot(t, curve, lw=0.9, color=_colour(method, i), label=method)
@@ -52,6 +60,77 @@ def plot_nees(
     ax.set_xlabel("time (s)")
     ax.set_ylabel("average pose NEES")
     ax.set_title(f"Pose NEES: {title}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+#: the line style of each filter in the side-by-side figure
+FILTER_STYLES = {"standard": (":", 0.9), "fej": ("-", 1.1)}
+
+
+def plot_nees_filters(
+    curves: Mapping[tuple[str, str, str], np.ndarray],
+    noises: Sequence[str],
+    lower: float,
+    upper: float,
+    dt_s: float,
+    title: str,
+    path: Path,
+    marks: tuple[float, float] | None = None,
+) -> None:
+    """One panel per noise level: every method's average NEES under every filter (keys
+    (filter, noise, method); the colour is the method, the line the filter), log y axis,
+    the bounds dashed."""
+    fig, axes = plt.subplots(len(noises), 1, figsize=(9, 3.8 * len(noises)), dpi=110,
+                             squeeze=False)
+    for row, noise in enumerate(noises):
+        ax = axes[row][0]
+        _mark(ax, marks)
+        for i, ((f, n, m), curve) in enumerate(curves.items()):
+            if n != noise:
+                continue
+            ls, lw = FILTER_STYLES.get(f, ("-.", 0.9))
+            t = np.arange(1, curve.size + 1) * dt_s
+            ax.plot(t, curve, ls=ls, lw=lw, color=_colour(m, i), label=f"{m} ({f})")
+        ax.axhline(lower, color="k", ls="--", lw=0.8)
+        ax.axhline(upper, color="k", ls="--", lw=0.8,
+                   label=f"95 % bounds [{lower:.2f}, {upper:.2f}]")
+        ax.set_yscale("log")
+        ax.set_ylabel("average pose NEES")
+        ax.set_title(f"{noise} noise: dotted = standard EKF, solid = FEJ ({title})", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="upper left", fontsize=7, ncol=2)
+    axes[-1][0].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_nis(
+    summaries: Mapping[str, MethodSummary],
+    dt_s: float,
+    title: str,
+    path: Path,
+    marks: tuple[float, float] | None = None,
+) -> None:
+    """The NIS per degree of freedom summed over the runs at each scan step, per method, with
+    each method's 95 % bounds (dashed, its colour), log y axis."""
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=110)
+    _mark(ax, marks)
+    for i, (method, s) in enumerate(summaries.items()):
+        t = np.arange(1, s.mc_nis.size + 1) * dt_s
+        c = _colour(method, i)
+        ax.plot(t, s.mc_nis, lw=0.7, color=c, label=method)
+        ax.plot(t, s.mc_nis_lower, lw=0.6, ls="--", color=c, alpha=0.7)
+        ax.plot(t, s.mc_nis_upper, lw=0.6, ls="--", color=c, alpha=0.7)
+    ax.axhline(1.0, color="k", lw=0.6)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("NIS per degree of freedom (all runs)")
+    ax.set_title(f"Joint NIS of the updates: {title}")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()

@@ -113,13 +113,15 @@ def _simulate(out: Path, force: bool) -> tuple[Path, RunResult]:
 def run(args: argparse.Namespace) -> int:
     from hil.commands.simulate import LAYOUT
     from hil.eval_paper import PaperConfig, run_paper, write_outputs
+    from slam.ekf import DEFAULT_JACOBIANS
 
     out = Path(args.out)
-    cfg = PaperConfig(runs=args.runs, noises=NOISES)
+    cfg = PaperConfig(runs=args.runs, noises=NOISES, filters=(DEFAULT_JACOBIANS,))
     cfg.check()
     check_output_dir(out, [DEVICES, part_path(DEVICES).name, SLAM, LAYOUT.name],
                      force=args.force)
-    check_output_dir(out / EVAL_DIR, paper_output_names(cfg.noises), force=args.force)
+    check_output_dir(out / EVAL_DIR, paper_output_names(cfg.noises, cfg.filters),
+                     force=args.force)
     devices = record_devices(out, args.record_s, force=args.force)
     n_events, n_recorded, same = replay_encoders(devices)
     print(f"[2/4] replayed {devices} through the encoder driver: {n_events} odometry events, "

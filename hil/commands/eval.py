@@ -1,10 +1,12 @@
-"""``hil eval paper``: the paper's Monte Carlo experiment on Dask, with report and plots."""
+"""``hil eval paper``: the paper's Monte Carlo experiment on Dask, with report and plots;
+``hil eval calibrate``: the noise scales that make one run's innovations consistent."""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
 import contextlib
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -17,10 +19,36 @@ from hil.outputs import add_force_argument, check_output_dir, staged_directory
 CONNECT_TIMEOUT_S = 5.0
 
 
-def paper_output_names(noises: tuple[str, ...]) -> list[str]:
+def paper_output_names(
+    noises: tuple[str, ...], filters: tuple[str, ...] = ("standard", "fej")
+) -> list[str]:
     """The files :func:`hil.eval_paper.write_outputs` writes into the output directory."""
-    return ["results.json", "report.md", *(f"nees_{n}.png" for n in noises), "map.png",
-            "map_lm.csv"]
+    from hil.eval_paper import output_names
+
+    return output_names(noises, filters)
+
+
+def read_noise_config(path: Path) -> tuple[float, float]:
+    """``(control_cov_scale, sensor_cov_scale)`` from the ``[filter_noise]`` table of a TOML or
+    JSON file (what ``hil eval calibrate -o`` writes); a missing key is 1."""
+    from hil.config import ConfigFileError, load_config
+
+    table = load_config(path).get("filter_noise")
+    if not isinstance(table, dict):
+        raise ConfigFileError(f"{path}: no [filter_noise] table")
+    unknown = sorted(set(table) - {"control_cov_scale", "sensor_cov_scale"})
+    if unknown:
+        raise ConfigFileError(f"{path}: unknown key {unknown[0]!r} in [filter_noise] "
+                              "(known: control_cov_scale, sensor_cov_scale)")
+    out = []
+    for key in ("control_cov_scale", "sensor_cov_scale"):
+        v = table.get(key, 1.0)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+            math.isfinite(v) and v > 0
+        ):
+            raise ConfigFileError(f"{path}: filter_noise.{key} must be a number > 0, got {v!r}")
+        out.append(float(v))
+    return out[0], out[1]
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -30,7 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "paper",
         help="the LSDA paper's NEES experiment (Monte Carlo on Dask)",
         description="Runs N Monte Carlo EKF-SLAM runs per noise level and method and writes "
-        "DIR/report.md, DIR/results.json, DIR/nees_<noise>.png, DIR/map.png, DIR/map_lm.csv. "
+        "DIR/report.md, DIR/results.json, DIR/nees_<filter>_<noise>.png, "
+        "DIR/nis_<filter>_<noise>.png, DIR/map_<filter>.png, DIR/nees_filters.png (with two "
+        "filters) and DIR/map_lm.csv. "
         "Arguments, the scheduler and the output files are checked before the first run; "
         "existing files in DIR are replaced only with --force.",
     )
@@ -42,6 +72,23 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="association methods (default known,nn,jcbb,lsda; also lsda-literal; NAME+ideal "
         "runs NAME in the ideal EKF, Jacobians at the truth: a diagnostic)",
     )
+    paper.add_argument(
+        "--filter",
+        default="standard,fej",
+        help="Jacobian policies of the filter (default standard,fej: both, on the same runs)",
+    )
+    paper.add_argument(
+        "--scenario",
+        default="paper",
+        choices=["paper", "blind-loop"],
+        help="paper (default): the paper's setting; blind-loop: the route continued round to "
+        "its start, the sensor blind for --blind-s seconds before the re-entry",
+    )
+    paper.add_argument("--blind-s", type=finite_float(above=0.0), default=40.0, metavar="S",
+                       help="blind-loop: seconds without observations (default 40)")
+    paper.add_argument("--noise-config", type=Path, metavar="FILE",
+                       help="TOML with [filter_noise] control_cov_scale, sensor_cov_scale: the "
+                       "filters assume those multiples of Q and R (hil eval calibrate -o)")
     paper.add_argument(
         "--map",
         type=Path,
@@ -95,6 +142,29 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_force_argument(paper)
     paper.set_defaults(func=run_paper_command)
 
+    cal = evsub.add_parser(
+        "calibrate",
+        help="noise scales of Q and R from one run's innovations (maximum likelihood)",
+        description="Runs one seeded run of the experiment (as hil simulate), then re-runs its "
+        "filter with the association decisions held fixed to find the scale factors of Q and "
+        "R that maximise the likelihood of the innovations; prints them with 95 % intervals "
+        "and writes them as a [filter_noise] table (-o) that --noise-config takes.",
+    )
+    cal.add_argument("--method", default="known", help="associator of the run (default known)")
+    cal.add_argument("--noise", default="low", choices=["low", "high"])
+    cal.add_argument("--run", type=non_negative_int, default=0, help="run index (noise draw)")
+    cal.add_argument("--seed", type=non_negative_int, default=0, help="experiment seed")
+    cal.add_argument("--filter", default="fej", choices=["standard", "fej"],
+                     help="Jacobian policy (default fej)")
+    cal.add_argument("--route-waypoints", type=positive_int, metavar="N",
+                     help="drive only the first N >= 1 waypoints (a short log)")
+    cal.add_argument("--noise-config", type=Path, metavar="FILE",
+                     help="start from a [filter_noise] table: the run's filter assumes it")
+    cal.add_argument("-o", "--out", type=Path, metavar="FILE.toml",
+                     help="write the suggestion as a [filter_noise] table")
+    add_force_argument(cal)
+    cal.set_defaults(func=run_calibrate_command)
+
 
 def run_paper_command(args: argparse.Namespace) -> int:
     from hil import eval_paper as ep
@@ -106,10 +176,17 @@ def run_paper_command(args: argparse.Namespace) -> int:
         density = args.density
     else:
         density = ep.DEFAULT_DENSITY_PER_KM2
+    from slam.ekf import JACOBIAN_POLICIES
+
+    scale = (1.0, 1.0) if args.noise_config is None else read_noise_config(args.noise_config)
     cfg = ep.PaperConfig(
         runs=args.runs,
         noises=ep.parse_list(args.noise, list(NOISE_LEVELS), "noise level"),
         methods=ep.parse_list(args.methods, what="method"),
+        filters=ep.parse_list(args.filter, list(JACOBIAN_POLICIES), "filter"),
+        scenario=args.scenario,
+        blind_s=args.blind_s,
+        filter_noise_scale=scale,
         seed=args.seed,
         map_file=args.map,
         waypoints_file=args.waypoints,
@@ -120,8 +197,9 @@ def run_paper_command(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
     )
     cfg.check()
-    inputs = [p for p in (args.map, args.waypoints) if p is not None]
-    check_output_dir(args.out, paper_output_names(cfg.noises), force=args.force, inputs=inputs)
+    inputs = [p for p in (args.map, args.waypoints, args.noise_config) if p is not None]
+    check_output_dir(args.out, paper_output_names(cfg.noises, cfg.filters), force=args.force,
+                     inputs=inputs)
     if args.scheduler:
         check_scheduler(args.scheduler, args.connect_timeout_s)
     with _connect_timeout(args.connect_timeout_s, dask=bool(args.scheduler or args.workers)):
@@ -130,14 +208,72 @@ def run_paper_command(args: argparse.Namespace) -> int:
         written = [args.out / p.name for p in ep.write_outputs(res, stage)]
     v = res.world.visibility
     print(f"{res.world.description}; visible per scan min {v.min} mean {v.mean:.1f} max {v.max}")
-    for (noise, method), s in res.summaries.items():
+    for (filt, noise, method), s in res.summaries.items():
         f = s.fractions
         print(
-            f"{noise:4s} {method:12s} NEES inside {f.inside:.3f} above {f.above:.3f} "
+            f"{filt:8s} {noise:4s} {method:12s} NEES inside {f.inside:.3f} above {f.above:.3f} "
             f"below {f.below:.3f}  FP rate {s.rate('fp'):.4f}  "
             f"{s.time_per_scan_ms_mean:.2f} ms/scan"
         )
+    for w in ep.nis_warnings(res):
+        print(f"warning: {w}")
     print(f"wall time {res.wall_time_s:.1f} s; wrote {', '.join(str(p) for p in written)}")
+    sys.stdout.flush()
+    return 0
+
+
+def run_calibrate_command(args: argparse.Namespace) -> int:
+    from threadpoolctl import threadpool_limits
+
+    from hil.eval_paper import world_config
+    from hil.outputs import StagedFiles, check_output
+    from slam.evaluation.consistency import calibrate_noise, replay_innovations
+    from slam.evaluation.experiment import ExperimentConfig, build_world, simulate_task
+    from slam.evaluation.runner import run_method
+
+    start = (1.0, 1.0) if args.noise_config is None else read_noise_config(args.noise_config)
+    ExperimentConfig(runs=1, noises=(args.noise,), methods=(args.method,), seed=args.seed,
+                     filters=(args.filter,), filter_noise_scale=start).check()
+    inputs = [args.noise_config] if args.noise_config is not None else []
+    if args.out is not None:
+        check_output(args.out, force=args.force, inputs=inputs)
+    world = build_world(world_config(route_waypoints=args.route_waypoints))
+    with threadpool_limits(limits=1, user_api="blas"):
+        sim, assoc_seed = simulate_task(world, args.noise, args.run, args.seed, start)
+        decisions: list[Any] = []
+        run = run_method(sim, args.method, seed=assoc_seed, run_index=args.run,
+                         jacobians=args.filter,
+                         on_scan=lambda k, ekf, scan, result: decisions.append(result))
+        if run.failure is not None:
+            raise UsageError(f"the run failed, nothing to calibrate from: {run.failure}")
+        cal = calibrate_noise(lambda a, b: replay_innovations(
+            sim, decisions, jacobians=args.filter, control_cov_scale=a, sensor_cov_scale=b))
+    q = start[0] * cal.control_cov_scale
+    r = start[1] * cal.sensor_cov_scale
+    qi = tuple(start[0] * v for v in cal.control_cov_interval)
+    ri = tuple(start[1] * v for v in cal.sensor_cov_interval)
+    print(f"hil eval calibrate: {args.method}/{args.noise} run {args.run}, {args.filter} filter, "
+          f"{run.scans_done} scans, {cal.dof} innovation degrees of freedom, "
+          f"{cal.evaluations} replays")
+    print(f"  NIS per dof {cal.nis_per_dof_before:.3f} with the filter's noise "
+          f"({start[0]:g} Q, {start[1]:g} R), {cal.nis_per_dof_after:.3f} with the suggestion")
+    print(f"  suggested: control_cov_scale = {q:.4g} (95 % [{qi[0]:.4g}, {qi[1]:.4g}]), "
+          f"sensor_cov_scale = {r:.4g} (95 % [{ri[0]:.4g}, {ri[1]:.4g}]); "
+          f"correlation {cal.correlation:+.2f}")
+    text = (
+        f"# hil eval calibrate --method {args.method} --noise {args.noise} --run {args.run} "
+        f"--filter {args.filter}: maximum likelihood over {cal.dof} innovation degrees of "
+        "freedom, the association held fixed\n"
+        "[filter_noise]\n"
+        f"control_cov_scale = {q:.4g}  # 95 % interval [{qi[0]:.4g}, {qi[1]:.4g}]\n"
+        f"sensor_cov_scale = {r:.4g}  # 95 % interval [{ri[0]:.4g}, {ri[1]:.4g}]\n"
+    )
+    if args.out is not None:
+        with StagedFiles(force=args.force, inputs=inputs) as staged:
+            staged.add(args.out).write_text(text, encoding="utf-8")
+        print(f"  wrote {args.out} (use it with --noise-config)")
+    else:
+        print(text, end="")
     sys.stdout.flush()
     return 0
 

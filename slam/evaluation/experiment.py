@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -382,7 +382,8 @@ def run_one(world: World, cfg: ExperimentConfig, task: Task) -> RunResult:
     """:func:`run_task` of one of ``cfg.tasks()``, with the configuration's options."""
     return run_task(
         world, task.noise, task.run_index, task.method, cfg.seed,
-        cfg.method_options.get(task.method), task.filter, cfg.filter_noise_scale,
+        cfg.method_options.get(task.method), cast(JacobianPolicy, task.filter),
+        cfg.filter_noise_scale,
     )
 
 
@@ -413,19 +414,15 @@ def aggregate(
     examples: dict[Cell, RunResult] = {}
     failures: list[str] = []
     dt_scan = world.vehicle.observe_dt_s
-    for f, m in cfg.cells():
-        for n in cfg.noises:
-            key = (f, n, m)
-            runs = sorted(grouped.get(key, []), key=lambda r: r.run_index)
-            if len(runs) != cfg.runs:
-                raise ExperimentConfigError(
-                    f"{f}/{n}/{m}: {len(runs)} results for {cfg.runs} runs"
-                )
-            summaries[key] = summarize(runs, world.landmarks, scan_dt_s=dt_scan,
-                                       blind=world.blind)
-            examples[key] = runs[0]
-            failures += [
-                f"{f}/{n}/{m}/run {r.run_index}: {r.failure}"
-                for r in runs if r.failure is not None
-            ]
+    cells = cfg.cells()
+    for key in [(f, n, m) for f in cfg.filters for n in cfg.noises for g, m in cells if g == f]:
+        f, n, m = key
+        runs = sorted(grouped.get(key, []), key=lambda r: r.run_index)
+        if len(runs) != cfg.runs:
+            raise ExperimentConfigError(f"{f}/{n}/{m}: {len(runs)} results for {cfg.runs} runs")
+        summaries[key] = summarize(runs, world.landmarks, scan_dt_s=dt_scan, blind=world.blind)
+        examples[key] = runs[0]
+        failures += [
+            f"{f}/{n}/{m}/run {r.run_index}: {r.failure}" for r in runs if r.failure is not None
+        ]
     return ExperimentSummary(summaries, examples, failures)
