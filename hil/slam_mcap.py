@@ -3,7 +3,9 @@
 Per scan: ``/slam/pose`` and ``/groundtruth/pose`` (``foxglove.PoseInFrame``),
 ``/slam/pose_covariance``, ``/slam/map`` (``foxglove.SceneUpdate``: each landmark a flat
 sphere sized and turned as its 2-sigma covariance ellipse, and the estimated path),
-``/groundtruth/landmarks`` (once), ``/perception/landmarks``, ``/slam/associations`` and
+``/groundtruth/landmarks`` (once), ``/perception/landmarks``, ``/slam/associations``,
+``/slam/nis`` (the update's NIS with its chi-square bounds, each pairing's, and the NIS per dof
+over the last :data:`NIS_WINDOW_S` seconds with its bounds: consistency without the truth) and
 ``/tf`` (map -> base_link). Times are the scan times in integer ns from the run's start stamp.
 Only the run's data goes in (no measured timings), so the same run gives the same file.
 """
@@ -11,6 +13,7 @@ Only the run's data goes in (no measured timings), so the same run gives the sam
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,11 +38,20 @@ from logs.schemas import (
     LandmarkObservations,
     PoseCovariance,
     SlamAssociations,
+    SlamNis,
 )
+from slam.ekf import UpdateStats
+from slam.evaluation.consistency import DEFAULT_WINDOW_S, nis_bounds
 
 MAP_FRAME = "map"
 ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
 TRUTH_COLOR = Color(r=0.2, g=0.8, b=0.2, a=0.9)
+#: the window of /slam/nis's windowed NIS
+NIS_WINDOW_S = DEFAULT_WINDOW_S
+
+
+def _opt(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
 
 
 def _stamp(t_ns: int) -> Timestamp:
@@ -76,6 +88,41 @@ class SlamRunWriter:
     recorder: Recorder
     method: str
     path_xy: list[tuple[float, float]] = field(default_factory=list)
+    #: the pairings' individual gate (None: not gated, ``known``), for the window's bounds
+    nis_gate: float | None = None
+    jacobians: str = ""
+    _window: deque[tuple[int, float, int]] = field(default_factory=deque)
+
+    def write_nis(self, t_ns: int, stats: UpdateStats | None,
+                  landmark_ids: list[int]) -> None:
+        """``/slam/nis`` of one scan: ``stats`` of its update (None when nothing was paired)
+        and the landmark of each pairing, in the update's order."""
+        win = self._window
+        if stats is not None:
+            win.append((t_ns, stats.nis, stats.dof))
+        horizon = t_ns - round(NIS_WINDOW_S * 1e9)
+        while win and win[0][0] <= horizon:
+            win.popleft()
+        dof = sum(d for _, _, d in win)
+        per_dof = wlo = whi = None
+        if dof:
+            per_dof = sum(v for _, v, _ in win) / dof
+            lo, hi = nis_bounds(dof, gate=self.nis_gate)
+            wlo, whi = float(lo), float(hi)
+        msg = SlamNis(stamp_ns=t_ns, window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof,
+                      window_lower=wlo, window_upper=whi, gated=self.nis_gate is not None,
+                      jacobians=self.jacobians)
+        if stats is not None:
+            lo, hi = nis_bounds(stats.dof)
+            msg = SlamNis(
+                stamp_ns=t_ns, nis=stats.nis, dof=stats.dof,
+                lower=_opt(float(lo) * stats.dof), upper=_opt(float(hi) * stats.dof),
+                pair_nis=tuple(float(v) for v in stats.pair_nis),
+                pair_landmark_ids=tuple(int(j) for j in landmark_ids),
+                window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof, window_lower=wlo,
+                window_upper=whi, gated=self.nis_gate is not None, jacobians=self.jacobians,
+            )
+        self.recorder.write("/slam/nis", msg, log_time_ns=t_ns)
 
     def write_truth_map(self, t_ns: int, landmarks_xy: np.ndarray) -> None:
         spheres = [

@@ -189,6 +189,31 @@ class PoseCovariance:
         _check_len("PoseCovariance.covariance", self.covariance, 9)
 
 
+@dataclass(frozen=True, slots=True)
+class SlamNis:
+    """The innovation consistency of one scan's update, which needs no ground truth: the joint
+    NIS ``nu' S^-1 nu`` of the update (None when nothing was paired) with its degrees of
+    freedom (2 per pairing) and its 95 % chi-square interval ``lower``/``upper`` (of the NIS
+    itself, not per dof); each pairing's own NIS (2 dof) and landmark id; the NIS per dof
+    over the last ``window_s`` seconds with its 95 % bounds (consistent: inside them, near 1,
+    or 0.953 for pairings gated at chi2(2, 0.99), which ``gated`` says); the filter's Jacobian
+    policy."""
+
+    stamp_ns: int
+    nis: float | None = None
+    dof: int = 0
+    lower: float | None = None
+    upper: float | None = None
+    pair_nis: tuple[float, ...] = ()
+    pair_landmark_ids: tuple[int, ...] = ()
+    window_s: float = 0.0
+    window_nis_per_dof: float | None = None
+    window_lower: float | None = None
+    window_upper: float | None = None
+    gated: bool = False
+    jacobians: str = ""
+
+
 #: the top-level schema types, each registered as ``hil.<Type>``
 SCHEMA_TYPES: tuple[type, ...] = (
     CanFrame,
@@ -199,6 +224,7 @@ SCHEMA_TYPES: tuple[type, ...] = (
     LandmarkObservations,
     SlamAssociations,
     PoseCovariance,
+    SlamNis,
 )
 
 CODEC = DataclassCodec(SCHEMA_TYPES, package="hil", file_name="hil/schemas.proto")

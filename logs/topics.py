@@ -37,6 +37,7 @@ _SPECS = (
     TopicSpec("/slam/pose_covariance", "hil.PoseCovariance", "covariance of /slam/pose"),
     TopicSpec("/slam/map", "foxglove.SceneUpdate", "landmarks with covariance ellipses"),
     TopicSpec("/slam/associations", "hil.SlamAssociations", "per scan: pairs, new, discarded"),
+    TopicSpec("/slam/nis", "hil.SlamNis", "per scan: NIS of the update, bounds, windowed"),
     TopicSpec("/tf", "foxglove.FrameTransforms", "map -> odom -> base_link -> camera"),
     TopicSpec("/diagnostics", "foxglove.Log", "faults, counters, rates"),
     TopicSpec("/groundtruth/pose", "foxglove.PoseInFrame", "true pose (simulator, datasets)"),

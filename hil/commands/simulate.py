@@ -23,7 +23,8 @@ from hil.outputs import StagedFiles, add_force_argument, check_output
 from hil.slam_mcap import SlamRunWriter
 from logs import Recorder
 from slam.association.base import AssociationResult, Scan
-from slam.ekf import EkfSlam
+from slam.association.prediction import CHI2_2_GATE
+from slam.ekf import DEFAULT_JACOBIANS, JACOBIAN_POLICIES, EkfSlam, JacobianPolicy
 from slam.evaluation import RunResult, run_method
 from slam.evaluation.experiment import ExperimentConfig, build_world, simulate_task
 
@@ -42,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--map", default=None, help="landmark CSV (default: the generated map)")
     p.add_argument("--waypoints", type=positive_int, default=None, metavar="N",
                    help="use only the first N >= 1 waypoints")
+    p.add_argument("--filter", default=DEFAULT_JACOBIANS, choices=list(JACOBIAN_POLICIES),
+                   help=f"Jacobian policy of the filter (default {DEFAULT_JACOBIANS})")
     p.add_argument("-o", "--out", required=True,
                    help="output .mcap file (the Foxglove layout is written beside it)")
     add_force_argument(p)
@@ -58,6 +61,7 @@ def simulate_to_mcap(
     map_file: Path | None = None,
     route_waypoints: int | None = None,
     layout_path: Path | None = None,
+    jacobians: JacobianPolicy = DEFAULT_JACOBIANS,
 ) -> RunResult:
     """Run one seeded SLAM run and write it to ``out`` (and the layout to ``layout_path``,
     default beside ``out``). Replaces existing files: the command applies :mod:`hil.outputs`."""
@@ -67,9 +71,10 @@ def simulate_to_mcap(
     dt_ns = round(world.vehicle.control_dt_s * 1e9)
     # offline: chunks by size and log time, no timer, so the same seed gives the same bytes
     with Recorder(out, overwrite=True, mode="offline",
-                  metadata={"method": method, "noise": noise,
+                  metadata={"method": method, "noise": noise, "filter": jacobians,
                             "world": world.description}) as rec:
-        writer = SlamRunWriter(rec, method)
+        writer = SlamRunWriter(rec, method, nis_gate=None if method == "known" else CHI2_2_GATE,
+                               jacobians=jacobians)
         writer.write_truth_map(EPOCH_NS, world.landmarks)
 
         def on_scan(k: int, ekf: EkfSlam, scan: Scan, result: AssociationResult) -> None:
@@ -85,8 +90,11 @@ def simulate_to_mcap(
                 discarded=result.discarded,
                 joint_nis=result.diagnostics.joint_nis, fallbacks=result.diagnostics.fallbacks,
             )
+            writer.write_nis(t_ns, ekf.last_update if result.pairs else None,
+                             [j for _, j in result.pairs])
 
-        result = run_method(sim, method, seed=assoc_seed, run_index=run_index, on_scan=on_scan)
+        result = run_method(sim, method, seed=assoc_seed, run_index=run_index, on_scan=on_scan,
+                            jacobians=jacobians)
     shutil.copyfile(LAYOUT, layout_path if layout_path is not None else out.with_name(LAYOUT.name))
     return result
 
@@ -104,10 +112,12 @@ def run(args: argparse.Namespace) -> int:
         tmp_out, tmp_layout = staged.add(out), staged.add(layout)
         res = simulate_to_mcap(tmp_out, method=args.method, noise=args.noise,
                                run_index=args.run, seed=args.seed, map_file=map_file,
-                               route_waypoints=args.waypoints, layout_path=tmp_layout)
+                               route_waypoints=args.waypoints, layout_path=tmp_layout,
+                               jacobians=args.filter)
     totals: dict[str, Any] = res.totals()
     nees = res.nees[: res.scans_done]
-    print(f"hil simulate: {args.method}/{args.noise} run {args.run}: {res.scans_done} scans, "
+    print(f"hil simulate: {args.method}/{args.noise} run {args.run} ({args.filter} filter): "
+          f"{res.scans_done} scans, "
           f"mean pose NEES {float(np.nanmean(nees)):.2f}, associations {totals}, "
           f"{res.duplicates} duplicate landmarks" + (f", FAILED: {res.failure}" if res.failure
                                                      else ""))

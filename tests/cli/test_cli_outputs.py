@@ -201,7 +201,9 @@ def test_eval_paper_force_replaces_and_leaves_no_staging(tmp_path: Path) -> None
     assert main(args) == 0
     assert (out / "report.md").read_text().startswith("#")
     assert sorted(p.name for p in out.iterdir()) == [
-        "map.png", "map_lm.csv", "nees_low.png", "report.md", "results.json"]
+        "map_fej.png", "map_lm.csv", "map_standard.png", "nees_fej_low.png", "nees_filters.png",
+        "nees_standard_low.png", "nis_fej_low.png", "nis_standard_low.png", "report.md",
+        "results.json"]
 
 
 def test_demo_checks_everything_before_recording(tmp_path: Path,

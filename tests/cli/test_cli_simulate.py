@@ -29,6 +29,21 @@ def test_simulate_writes_every_scan(tmp_path: Path) -> None:
     np.testing.assert_allclose(got, res.est_poses[: res.scans_done, :2], rtol=0, atol=1e-9)
     assoc = [r.decode() for r in read_messages([out], topics=["/slam/associations"])]
     assert sum(len(a.pairs) for a in assoc) == res.totals()["tp"] + res.totals()["fp"]
+    # /slam/nis: the run's own NIS, its chi-square interval, each pairing's, the window's
+    assert topics.count("/slam/nis") == res.scans_done
+    nis = [r.decode() for r in read_messages([out], topics=["/slam/nis"])]
+    assert all(m.jacobians == "fej" and m.gated for m in nis)
+    updated = [m for m in nis if m.nis is not None]
+    assert len(updated) == int(np.sum(res.nis_dof > 0))
+    np.testing.assert_array_equal([m.nis for m in updated], res.nis[res.nis_dof > 0])
+    assert [m.dof for m in updated] == res.nis_dof[res.nis_dof > 0].tolist()
+    assert all(m.lower < m.dof < m.upper for m in updated)
+    assert [len(m.pair_nis) for m in updated] == [len(a.pairs) for a in assoc if a.pairs]
+    assert [m.pair_landmark_ids for m in updated] == [
+        tuple(p.landmark_id for p in a.pairs) for a in assoc if a.pairs]
+    later = [m for m in updated if m.stamp_ns - nis[0].stamp_ns > 10e9]
+    assert later and all(m.window_lower < 1.0 < m.window_upper for m in later)
+    assert 0.85 < float(np.median([m.window_nis_per_dof for m in later])) < 1.1
     layout = json.loads((tmp_path / "slam_demo.foxglove-layout.json").read_text())
     assert "3D!slam" in layout["configById"]
 

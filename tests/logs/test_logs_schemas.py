@@ -81,6 +81,13 @@ STRATEGIES: dict[type, st.SearchStrategy[object]] = {
     ),
     s.PoseCovariance: st.builds(s.PoseCovariance, stamp_ns=U63, frame_id=TXT,
                                 covariance=_cov(9)),
+    s.SlamNis: st.builds(
+        s.SlamNis, stamp_ns=U63, nis=st.none() | F, dof=I64, lower=st.none() | F,
+        upper=st.none() | F, pair_nis=st.lists(F, max_size=5).map(tuple),
+        pair_landmark_ids=st.lists(I64, max_size=5).map(tuple), window_s=F,
+        window_nis_per_dof=st.none() | F, window_lower=st.none() | F,
+        window_upper=st.none() | F, gated=st.booleans(), jacobians=TXT,
+    ),
 }
 
 
@@ -98,6 +105,8 @@ SAMPLES: dict[type, object] = {
     s.SlamAssociations: s.SlamAssociations(9, "lsda", (s.AssociationPair(0, 3),), (1,), (2,),
                                            0.0021, 1.75, ""),
     s.PoseCovariance: s.PoseCovariance(10, "map", (0.1, 0, 0, 0, 0.1, 0, 0, 0, 0.01)),
+    s.SlamNis: s.SlamNis(11, 5.2, 4, 0.4844, 11.1433, (2.1, 3.1), (3, 7), 10.0, 0.97, 0.92,
+                         1.08, True, "fej"),
 }
 
 
