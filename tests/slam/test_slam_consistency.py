@@ -31,8 +31,8 @@ GATE = float(chi2.ppf(0.99, 2))
 
 
 def test_pair_bounds_and_truncated_moments() -> None:
-    assert PAIR_NIS_HIGH == pytest.approx(7.3778, abs=1e-4)
-    assert PAIR_NIS_LOW == pytest.approx(0.050636, abs=1e-6)
+    assert round(PAIR_NIS_HIGH, 4) == 7.3778
+    assert round(PAIR_NIS_LOW, 6) == 0.050636
     assert truncated_pair_moments(None) == (2.0, 4.0)
     # exponential of mean 2 truncated at c: mean 2 - c q / (1 - q), q = exp(-c / 2)
     mean, var = truncated_pair_moments(GATE)
