@@ -143,6 +143,7 @@ class EkfSlam:
             for model, method in (
                 (motion, "fej_pose_jacobian"),
                 (observation, "fej_inverse_pose_jacobian"),
+                (observation, "predict_batch_fej"),
             ):
                 if not callable(getattr(model, method, None)):
                     raise ModelError(
@@ -299,10 +300,8 @@ class EkfSlam:
         lms = self.x[pair_indices(self.landmark_rows(slots))].reshape(-1, 2)
         if pose is not None or self.jacobians == "standard":
             return self.observation.predict_batch(self.x[:3] if pose is None else pose, lms)
-        first = self._first_estimates(slots)
-        zhat, _, _ = self.observation.predict_batch(self.x[:3], lms)
-        _, h_pose, h_lm = self.observation.predict_batch(self.lin_pose, first)
-        return zhat, h_pose, h_lm
+        fej = cast(FejObservationModel, self.observation)
+        return fej.predict_batch_fej(self.x[:3], lms, self.lin_pose, self._first_estimates(slots))
 
     def initialise_landmarks(
         self, z: np.ndarray

@@ -55,6 +55,14 @@ class FejObservationModel(ObservationModel, Protocol):
         self, pose: np.ndarray, landmark_xy: np.ndarray
     ) -> np.ndarray: ...
 
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
 
 @dataclass(frozen=True)
 class SensorFov:
@@ -112,6 +120,22 @@ class _PointLandmarkModel:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``zhat`` of ``landmarks_xy`` (n, 2) seen from ``pose`` and the Jacobians at
+        ``lin_pose`` and ``lin_landmarks_xy`` (n, 2): what ``predict_batch`` gives at each
+        point, in one call (the FEJ filter's measurement prediction)."""
+        z, _, _ = self.predict_batch(pose, landmarks_xy)
+        _, h_pose, h_lm = self.predict_batch(lin_pose, lin_landmarks_xy)
+        if h_pose.shape[0] != z.shape[0]:
+            raise ModelError(f"{h_pose.shape[0]} linearisation points for {z.shape[0]} landmarks")
+        return z, h_pose, h_lm
+
     def fej_inverse_pose_jacobian(self, pose: np.ndarray, landmark_xy: np.ndarray) -> np.ndarray:
         """``G_pose`` (2, 3) of the inverse ``l = p + R(th) f(z)`` expressed through the pose
         and the landmark it gives: ``[[1, 0, -(ly - y)], [0, 1, lx - x]] = [I, J (l - p)]``.
@@ -130,14 +154,46 @@ class RangeBearingModel(_PointLandmarkModel):
         self, pose: np.ndarray, landmarks_xy: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pose, dx, dy = _offsets(pose, landmarks_xy)
+        q, r = self._ranges(dx, dy)
+        z = self._measure(pose, dx, dy, r)
+        h_pose, h_lm = self._jacobians(dx, dy, q, r)
+        return z, h_pose, h_lm
+
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pose, dx, dy = _offsets(pose, landmarks_xy)
+        z = self._measure(pose, dx, dy, self._ranges(dx, dy)[1])
+        _, lx, ly = _offsets(lin_pose, lin_landmarks_xy)
+        if lx.shape != dx.shape:
+            raise ModelError(f"{lx.size} linearisation points for {dx.size} landmarks")
+        h_pose, h_lm = self._jacobians(lx, ly, *self._ranges(lx, ly))
+        return z, h_pose, h_lm
+
+    @staticmethod
+    def _ranges(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = dx * dx + dy * dy
         r = np.sqrt(q)
         if np.any(r < _MIN_RANGE_M):
             raise ModelError("a landmark coincides with the sensor: bearing undefined")
-        n = dx.shape[0]
-        z = np.empty((n, 2))
+        return q, r
+
+    @staticmethod
+    def _measure(pose: np.ndarray, dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:
+        z = np.empty((dx.shape[0], 2))
         z[:, 0] = r
         z[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[2])
+        return z
+
+    @staticmethod
+    def _jacobians(
+        dx: np.ndarray, dy: np.ndarray, q: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n = dx.shape[0]
         h_lm = np.empty((n, 2, 2))
         h_lm[:, 0, 0] = dx / r
         h_lm[:, 0, 1] = dy / r
@@ -146,7 +202,7 @@ class RangeBearingModel(_PointLandmarkModel):
         h_pose = np.zeros((n, 2, 3))
         h_pose[:, :, :2] = -h_lm
         h_pose[:, 1, 2] = -1.0
-        return z, h_pose, h_lm
+        return h_pose, h_lm
 
     def inverse(self, pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pose = _pose(pose)

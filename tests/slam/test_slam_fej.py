@@ -281,3 +281,17 @@ def test_update_statistics(short_sim) -> None:
         nu = inn.nu[2 * i : 2 * i + 2]
         s_ii = inn.S[2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
         assert st.pair_nis[i] == pytest.approx(float(nu @ np.linalg.solve(s_ii, nu)), rel=1e-10)
+
+
+@pytest.mark.parametrize("model", list(OBSERVATIONS.values()), ids=list(OBSERVATIONS))
+def test_predict_batch_fej_is_predict_batch_at_each_point(model) -> None:
+    rng = np.random.default_rng(8)
+    pose, lin = np.array([1.0, 2.0, 0.4]), np.array([1.3, 1.8, 0.35])
+    lms = rng.uniform(-20, 20, (6, 2))
+    first = lms + rng.normal(scale=0.5, size=lms.shape)
+    z, hp, hl = model.predict_batch_fej(pose, lms, lin, first)
+    np.testing.assert_array_equal(z, model.predict_batch(pose, lms)[0])
+    np.testing.assert_array_equal(hp, model.predict_batch(lin, first)[1])
+    np.testing.assert_array_equal(hl, model.predict_batch(lin, first)[2])
+    with pytest.raises(ModelError):
+        model.predict_batch_fej(pose, lms, lin, first[:3])
