@@ -161,6 +161,35 @@ def test_ideal_ekf_separates_linearisation_from_association(short_world) -> None
     assert si.position_rmse_m < sp.position_rmse_m
 
 
+def test_fej_is_consistent_where_the_standard_ekf_is_not(short_world) -> None:
+    """The same 5 high-noise runs with known association as the test above: the FEJ filter is
+    inside the bounds where the standard one is not, and more accurate; the NIS of both is
+    about 1 per dof (the standard filter's over-confidence is in directions the innovations do
+    not see)."""
+    high = LOW_NOISE.scaled(10.0, "high")
+    sims = [_sim(short_world, r, high) for r in range(5)]
+    std = summarize([run_method(s, "known", run_index=r, jacobians="standard")
+                     for r, s in enumerate(sims)], short_world[0])
+    fej = summarize([run_method(s, "known", run_index=r, jacobians="fej")
+                     for r, s in enumerate(sims)], short_world[0])
+    assert fej.jacobians == "fej" and std.jacobians == "standard"
+    # golden numbers of this seeded experiment (5 runs x 203 scans)
+    assert float(np.mean(fej.mean_nees)) == pytest.approx(2.785337, abs=1e-5)
+    assert fej.fractions.inside == pytest.approx(198 / 203)
+    assert std.fractions.inside == pytest.approx(34 / 203)
+    assert fej.position_rmse_m == pytest.approx(1.52489, abs=1e-4)
+    assert std.position_rmse_m == pytest.approx(2.54770, abs=1e-4)
+    assert fej.outcomes == std.outcomes  # the same observations, all true matches
+    assert std.nis_per_dof == pytest.approx(1.0046, abs=1e-4)
+    assert fej.nis_per_dof == pytest.approx(1.0072, abs=1e-4)
+    # low noise, the runs of the first test
+    low = summarize([run_method(_sim(short_world, r), "known", run_index=r, jacobians="fej")
+                     for r in range(5)], short_world[0])
+    assert float(np.mean(low.mean_nees)) == pytest.approx(2.235777, abs=1e-5)
+    assert low.fractions.inside == pytest.approx(194 / 203)
+    assert low.position_rmse_m == pytest.approx(0.48095, abs=1e-4)
+
+
 def test_ideal_models_need_the_truth() -> None:
     from slam.errors import SlamError
     from slam.evaluation.ideal import TruthLinearisedMotion, TruthLinearisedObservation
