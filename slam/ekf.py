@@ -228,7 +228,7 @@ class EkfSlam:
         other.revision = 0
         other.lin_pose = self.lin_pose.copy()
         other._lm_first = None if self._lm_first is None else self._lm_first.copy()
-        other.last_update = self.last_update
+        other.last_update = None  # its revisions start again at 0
         return other
 
     # ---- the FEJ linearisation records ---------------------------------------------------
