@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,7 +41,7 @@ from logs.schemas import (
     SlamAssociations,
     SlamNis,
 )
-from slam.ekf import UpdateStats
+from slam.ekf import UpdateInnovation
 from slam.evaluation.consistency import DEFAULT_WINDOW_S, nis_bounds
 
 MAP_FRAME = "map"
@@ -93,7 +94,7 @@ class SlamRunWriter:
     jacobians: str = ""
     _window: deque[tuple[int, float, int]] = field(default_factory=deque)
 
-    def write_nis(self, t_ns: int, stats: UpdateStats | None,
+    def write_nis(self, t_ns: int, stats: UpdateInnovation | None,
                   landmark_ids: list[int]) -> None:
         """``/slam/nis`` of one scan: ``stats`` of its update (None when nothing was paired)
         and the landmark of each pairing, in the update's order."""
@@ -117,7 +118,7 @@ class SlamRunWriter:
             msg = SlamNis(
                 stamp_ns=t_ns, nis=stats.nis, dof=stats.dof,
                 lower=_opt(float(lo) * stats.dof), upper=_opt(float(hi) * stats.dof),
-                pair_nis=tuple(float(v) for v in stats.pair_nis),
+                pair_nis=tuple(float(v) for v in stats.pair_nis()),
                 pair_landmark_ids=tuple(int(j) for j in landmark_ids),
                 window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof, window_lower=wlo,
                 window_upper=whi, gated=self.nis_gate is not None, jacobians=self.jacobians,
@@ -151,7 +152,7 @@ class SlamRunWriter:
         new: list[int],
         discarded: list[int],
         joint_nis: float,
-        fallbacks: list[str],
+        fallbacks: Sequence[object],
     ) -> None:
         rec = self.recorder
         x, y, th = (float(v) for v in est_pose)
@@ -197,7 +198,7 @@ class SlamRunWriter:
                 stamp_ns=t_ns, method=self.method,
                 pairs=tuple(AssociationPair(observation_index=i, landmark_id=j) for i, j in pairs),
                 new=tuple(new), discarded=tuple(discarded),
-                joint_nis=joint_nis, fallback="; ".join(fallbacks),
+                joint_nis=joint_nis, fallback="; ".join(str(f) for f in fallbacks),
             ),
             log_time_ns=t_ns,
         )

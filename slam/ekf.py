@@ -26,6 +26,7 @@ factorisation, and the would-be state and covariance, or any rows of them).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, cast
@@ -38,18 +39,19 @@ from slam.geometry import wrap_angle
 from slam.linalg import block_diag2, blocks2, mahalanobis2, pair_indices, stacked_jacobian
 from slam.models.motion import FejMotionModel, MotionModel
 from slam.models.observation import FejObservationModel, ObservationModel
+from slam.policy import DEFAULT_JACOBIANS as DEFAULT_JACOBIANS
+from slam.policy import JACOBIAN_POLICIES as JACOBIAN_POLICIES
+from slam.policy import JacobianPolicy as JacobianPolicy
 
 UpdateForm = Literal["cholesky", "joseph"]
-#: where the filter evaluates its Jacobians: at the current estimate, or FEJ (module docstring)
-JacobianPolicy = Literal["standard", "fej"]
-JACOBIAN_POLICIES: tuple[JacobianPolicy, ...] = ("standard", "fej")
-#: the library's default policy (chosen by measurement: docs/slam.md, "Which policy")
-DEFAULT_JACOBIANS: JacobianPolicy = "fej"
 
 #: the pose's rows at the top of the state; the landmarks follow, two rows each
 POSE_DIM = 3
 #: relative tolerance of the symmetry check of the covariance
 _SYMMETRY_RTOL = 1e-9
+#: the covariance may be positive semi-definite: its smallest eigenvalue must be at least
+#: ``-_PSD_RTOL * max(1, max |P|)`` (rounding of exact zeros, e.g. an anchored first pose)
+_PSD_RTOL = 1e-12
 
 
 def noise_stack(noise_covs: np.ndarray, k: int) -> np.ndarray:
@@ -62,23 +64,18 @@ def noise_stack(noise_covs: np.ndarray, k: int) -> np.ndarray:
     return r
 
 
+def _smallest_eigenvalue_if_not_pd(p: np.ndarray) -> float | None:
+    """None when ``p`` is positive definite (its Cholesky succeeds: the fast path), else the
+    smallest eigenvalue of its symmetric part."""
+    try:
+        np.linalg.cholesky(p)
+    except np.linalg.LinAlgError:
+        return float(np.linalg.eigvalsh(0.5 * (p + p.T))[0]) if p.size else 0.0
+    return None
+
+
 class StaleTrialError(SlamError):
     """A :class:`TrialUpdate` was read after its filter changed."""
-
-
-@dataclass(frozen=True)
-class UpdateStats:
-    """The innovation statistics of one :meth:`EkfSlam.update` (what a consistency check needs
-    without any truth): ``nis = nu' S^-1 nu`` of the joint innovation with ``dof = 2k``
-    degrees of freedom, and ``pair_nis`` (k,) each pairing's own ``nu_i' S_ii^-1 nu_i`` (2
-    degrees of freedom each; ``S_ii`` the 2x2 block of S); ``logdet = log det S`` (for the
-    likelihood of the innovations). ``revision`` is the filter's revision after the update."""
-
-    revision: int
-    nis: float
-    dof: int
-    pair_nis: np.ndarray
-    logdet: float
 
 
 @dataclass(frozen=True)
@@ -101,6 +98,30 @@ class JointInnovation:
         return int(self.nu.shape[0]) // 2
 
 
+@dataclass(frozen=True)
+class UpdateInnovation:
+    """The innovation of the last :meth:`EkfSlam.update` (what a consistency check needs
+    without any truth): ``nu`` (2k,), ``S`` (2k, 2k), the joint NIS ``nu' S^-1 nu`` with
+    :attr:`dof` ``= 2k`` degrees of freedom and ``logdet = log det S`` (for the likelihood of
+    the innovations), both from the update's own factorisation."""
+
+    nu: np.ndarray
+    S: np.ndarray
+    nis: float
+    logdet: float = math.nan
+
+    @property
+    def dof(self) -> int:
+        """The degrees of freedom of :attr:`nis`: 2k."""
+        return int(self.nu.shape[0])
+
+    def pair_nis(self) -> np.ndarray:
+        """Each observation's NIS (k,) under its own 2 x 2 block of S (2 degrees of freedom)."""
+        k = self.nu.shape[0] // 2
+        blocks = self.S.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
+        return mahalanobis2(self.nu.reshape(k, 2), blocks)
+
+
 class EkfSlam:
     """EKF-SLAM filter.
 
@@ -114,7 +135,8 @@ class EkfSlam:
     propagation), and one first estimate per landmark slot (:attr:`landmark_first_estimates`,
     indexed like the landmark rows). Whoever sets ``x`` and ``P`` directly calls
     :meth:`reset_linearisation` afterwards; whoever removes landmark slots removes their
-    records with :meth:`_drop_landmark_records`.
+    records through :meth:`remove_landmarks` or :meth:`merge_landmarks` (the first estimates
+    are a registered landmark record, :meth:`register_landmark_record`).
     """
 
     def __init__(
@@ -157,15 +179,21 @@ class EkfSlam:
         self.observation = observation
         self.update_form: UpdateForm = update_form
         self.jacobians: JacobianPolicy = jacobians
-        #: incremented by every change of the filter (predict, update, augment)
+        #: incremented by every change of the filter (predict, update, augment, remove, merge)
         self.revision = 0
         #: the pose this step's Jacobians are evaluated at under FEJ: the last propagated pose
         #: p_{k|k-1} (kept under both policies; only FEJ reads it)
         self.lin_pose = self.x[:3].copy()
-        # the one per-landmark record (FEJ only, else None): row s is slot s's first estimate
-        self._lm_first: np.ndarray | None = np.zeros((0, 2)) if jacobians == "fej" else None
-        #: the innovation statistics of the last update (None before the first)
-        self.last_update: UpdateStats | None = None
+        #: names of per-landmark arrays kept aligned with the map (:meth:`register_landmark_record`)
+        self.landmark_records: list[str] = []
+        # the per-landmark first estimates (FEJ only, else None): row s is slot s's first
+        # estimate; registered so that removals and merges drop its rows with the slots'
+        self._lm_first: np.ndarray | None = None
+        if jacobians == "fej":
+            self._lm_first = np.zeros((0, 2))
+            self.register_landmark_record("_lm_first")
+        #: the innovation of the last :meth:`update` (None before the first)
+        self.last_update: UpdateInnovation | None = None
         self.check_covariance()
 
     # ---- views -------------------------------------------------------------------------
@@ -227,8 +255,11 @@ class EkfSlam:
         other.jacobians = self.jacobians
         other.revision = 0
         other.lin_pose = self.lin_pose.copy()
-        other._lm_first = None if self._lm_first is None else self._lm_first.copy()
-        other.last_update = None  # its revisions start again at 0
+        other._lm_first = None
+        other.landmark_records = list(self.landmark_records)
+        other.last_update = self.last_update
+        for name in self.landmark_records:
+            setattr(other, name, np.array(getattr(self, name), copy=True))
         return other
 
     # ---- the FEJ linearisation records ---------------------------------------------------
@@ -262,13 +293,6 @@ class EkfSlam:
         """Records of the landmarks just appended to the state (k, 2), in slot order."""
         if self._lm_first is not None:
             self._lm_first = np.vstack((self._lm_first, new_landmarks.reshape(-1, 2)))
-
-    def _drop_landmark_records(self, slots: np.ndarray | Sequence[int]) -> None:
-        """Remove the per-landmark records of ``slots`` (what a removal or merge of landmark
-        slots does besides deleting their rows of ``x`` and ``P``; the survivors keep their
-        first estimates and shift down with their rows)."""
-        if self._lm_first is not None:
-            self._lm_first = np.delete(self._lm_first, np.asarray(slots, dtype=np.intp), axis=0)
 
     # ---- Jacobians: the only places the filter linearises ------------------------------
     def propagate(
@@ -327,13 +351,25 @@ class EkfSlam:
         return new_x, g_pose, g_z
 
     # ---- prediction --------------------------------------------------------------------
-    def predict(self, control: np.ndarray, control_cov: np.ndarray, dt_s: float) -> None:
-        """Move the pose by one control with covariance ``control_cov`` (k, k). O(N)."""
+    def predict(
+        self, control: np.ndarray, control_cov: np.ndarray, dt_s: float | None = None
+    ) -> None:
+        """Move the pose by one control with covariance ``control_cov`` (k, k). O(N).
+
+        ``dt_s`` is required by the models that integrate over time (bicycle, unicycle); a
+        model whose control already covers the interval (``OdometryIncrementModel``, class
+        attribute ``needs_dt_s = False``) takes none."""
         control = np.asarray(control, dtype=float)
         q = np.asarray(control_cov, dtype=float)
         k = control.shape[0] if control.ndim == 1 else -1
         if q.shape != (k, k):
             raise ModelError(f"control_cov must be ({k}, {k}), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ModelError("control_cov must be finite")
+        if dt_s is None:
+            if getattr(self.motion, "needs_dt_s", True):
+                raise ModelError(f"{type(self.motion).__name__}.predict needs dt_s (seconds)")
+            dt_s = 0.0
         new_pose, f_pose, f_control = self.propagate(control, dt_s)
         self.revision += 1
         self.x[:3] = new_pose
@@ -426,15 +462,11 @@ class EkfSlam:
         # W1 = P H' L^-T, K = W1 L^-1
         w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
         y = scipy.linalg.solve_triangular(chol, nu, lower=True)
+        self.last_update = UpdateInnovation(
+            nu=nu, S=s, nis=float(y @ y), logdet=2.0 * float(np.sum(np.log(np.diag(chol))))
+        )
         self.x += w1 @ y
         self.x[2] = wrap_angle(float(self.x[2]))
-        self.last_update = UpdateStats(
-            revision=self.revision,
-            nis=float(y @ y),
-            dof=2 * k,
-            pair_nis=mahalanobis2(nu.reshape(k, 2), blocks2(s, np.arange(0, 2 * k, 2))),
-            logdet=2.0 * float(np.sum(np.log(np.diag(chol)))),
-        )
         if self.update_form == "cholesky":
             self.P -= w1 @ w1.T
         else:
@@ -446,17 +478,19 @@ class EkfSlam:
         self._check_touched(idx)
 
     def _check_touched(self, idx: np.ndarray) -> None:
-        """Cheap check after an update: positive diagonal and a PD block of the touched
-        state (the full check is :meth:`check_covariance`)."""
-        if not np.all(np.diag(self.P) > 0.0):
-            bad = int(np.argmin(np.diag(self.P)))
+        """Cheap check after an update: a non-negative diagonal and a positive semi-definite
+        block of the touched state (the full check is :meth:`check_covariance`)."""
+        diag = np.diag(self.P)
+        scale = max(1.0, float(np.max(diag)))
+        if not np.all(diag >= -_PSD_RTOL * scale):
+            bad = int(np.argmin(diag))
             raise CovarianceError(f"covariance diagonal element {bad} is {self.P[bad, bad]:.3g}")
-        try:
-            np.linalg.cholesky(self.P[np.ix_(idx, idx)])
-        except np.linalg.LinAlgError as exc:
+        w = _smallest_eigenvalue_if_not_pd(self.P[np.ix_(idx, idx)])
+        if w is not None and w < -_PSD_RTOL * scale:
             raise CovarianceError(
-                "covariance of the updated states is not positive definite"
-            ) from exc
+                "covariance of the updated states is not positive semi-definite "
+                f"(smallest eigenvalue {w:.3g})"
+            )
 
     # ---- augmentation ------------------------------------------------------------------
     def augment(self, z: np.ndarray, noise_covs: np.ndarray) -> list[int]:
@@ -488,9 +522,102 @@ class EkfSlam:
         self._append_landmark_records(new_x)
         return list(range(first, first + k))
 
+    # ---- removing and merging landmarks -------------------------------------------------
+    def register_landmark_record(self, name: str) -> None:
+        """Declare the attribute ``name``: an array whose first axis is the landmark slot
+        (length :attr:`n_landmarks`), kept aligned by :meth:`remove_landmarks` and
+        :meth:`merge_landmarks` (the removed slots' rows are dropped) and copied by
+        :meth:`copy`. Whoever registers it appends the rows of new landmarks."""
+        if not hasattr(self, name):
+            raise ModelError(f"landmark record {name!r} is not an attribute of the filter")
+        if name not in self.landmark_records:
+            self.landmark_records.append(name)
+
+    def _check_slots(self, slots: Sequence[int] | np.ndarray, what: str) -> np.ndarray:
+        out = np.asarray(slots, dtype=np.intp).reshape(-1)
+        if out.size and (out.min() < 0 or out.max() >= self.n_landmarks):
+            raise ModelError(
+                f"{what}: landmark slot out of range (map has {self.n_landmarks}): "
+                f"{out.tolist()}"
+            )
+        if np.unique(out).size != out.size:
+            raise ModelError(f"{what}: a landmark slot appears twice: {out.tolist()}")
+        return out
+
+    def remove_landmarks(self, slots: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Remove the landmarks ``slots`` (marginalise them out: drop their rows and columns).
+
+        The remaining landmarks keep their order and move down; returns the map from old to
+        new slots, ``(n_landmarks_before,)`` with -1 for a removed slot. Every registered
+        per-landmark record (:meth:`register_landmark_record`) loses the same rows."""
+        drop = self._check_slots(slots, "remove_landmarks")
+        n_before = self.n_landmarks
+        keep = np.ones(n_before, dtype=bool)
+        keep[drop] = False
+        mapping = np.full(n_before, -1, dtype=np.intp)
+        mapping[keep] = np.arange(int(keep.sum()), dtype=np.intp)
+        if drop.size == 0:
+            return mapping
+        kept_rows = pair_indices(self.landmark_rows(np.flatnonzero(keep)))
+        rows = np.concatenate((np.arange(POSE_DIM, dtype=np.intp), kept_rows))
+        for name in self.landmark_records:
+            record = getattr(self, name)
+            if len(record) != n_before:
+                raise ModelError(
+                    f"landmark record {name!r} has {len(record)} rows for {n_before} landmarks"
+                )
+        self.revision += 1
+        self.x = self.x[rows]
+        self.P = self.P[np.ix_(rows, rows)]
+        for name in self.landmark_records:
+            setattr(self, name, getattr(self, name)[keep])
+        return mapping
+
+    def landmark_difference(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """``d = l_a - l_b`` (2,) and its covariance ``P_aa + P_bb - P_ab - P_ba`` (2, 2):
+        the two landmarks are jointly compatible as one point when ``d' C^-1 d`` is below a
+        chi-square gate with 2 degrees of freedom."""
+        i, j = self._slot(int(a)), self._slot(int(b))
+        if i == j:
+            raise ModelError(f"landmark_difference of slot {a} with itself")
+        d = self.x[i : i + 2] - self.x[j : j + 2]
+        p = self.P
+        c = p[i : i + 2, i : i + 2] + p[j : j + 2, j : j + 2] - p[i : i + 2, j : j + 2]
+        c = c - p[j : j + 2, i : i + 2]
+        return d, 0.5 * (c + c.T)
+
+    def merge_landmarks(self, keep: int, drop: int) -> np.ndarray:
+        """Merge landmark ``drop`` into ``keep`` as one point: condition the state on
+        ``l_keep - l_drop = 0`` (an exact constraint, the update with the pseudo-observation
+        0 of ``l_keep - l_drop`` without noise, all cross-covariances), then remove ``drop``.
+        Returns the slot map of :meth:`remove_landmarks`. :class:`CovarianceError` if the
+        difference's covariance is not positive definite (the two cannot be told apart)."""
+        i, j = self._slot(int(keep)), self._slot(int(drop))
+        d, c = self.landmark_difference(keep, drop)
+        try:
+            chol = scipy.linalg.cholesky(c, lower=True)
+        except np.linalg.LinAlgError as exc:
+            raise CovarianceError(
+                f"merge of landmarks {keep} and {drop}: their difference has no positive "
+                "definite covariance"
+            ) from exc
+        pht = self.P[:, i : i + 2] - self.P[:, j : j + 2]  # P H' with H = [I, -I]
+        w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
+        self.revision += 1
+        self.x = self.x + w1 @ scipy.linalg.solve_triangular(chol, -d, lower=True)
+        self.x[2] = wrap_angle(float(self.x[2]))
+        p = self.P - w1 @ w1.T
+        self.P = 0.5 * (p + p.T)
+        return self.remove_landmarks([drop])
+
     # ---- checks ------------------------------------------------------------------------
     def check_covariance(self) -> None:
-        """Raise :class:`CovarianceError` unless P is finite, symmetric and positive definite."""
+        """Raise :class:`CovarianceError` unless P is finite, symmetric and positive
+        semi-definite (smallest eigenvalue at least ``-1e-12 max(1, max |P|)``).
+
+        Semi-definite is sound here: every update adds a positive definite measurement noise to
+        ``S = H P H' + R`` and every new landmark its own ``G_z R G_z'``, so an exactly known
+        (anchored) first pose, ``pose_cov = 0``, is accepted."""
         p = self.P
         n = self.x.shape[0]
         if p.shape != (n, n):
@@ -501,13 +628,11 @@ class EkfSlam:
         asym = float(np.max(np.abs(p - p.T)))
         if asym > _SYMMETRY_RTOL * scale:
             raise CovarianceError(f"covariance is not symmetric (max |P - P'| = {asym:.3g})")
-        try:
-            np.linalg.cholesky(p)
-        except np.linalg.LinAlgError as exc:
-            w = float(np.linalg.eigvalsh(0.5 * (p + p.T))[0])
+        w = _smallest_eigenvalue_if_not_pd(p)
+        if w is not None and w < -_PSD_RTOL * scale:
             raise CovarianceError(
-                f"covariance is not positive definite (smallest eigenvalue {w:.3g})"
-            ) from exc
+                f"covariance is not positive semi-definite (smallest eigenvalue {w:.3g})"
+            )
 
     def pose_nees(self, true_pose: np.ndarray) -> float:
         """e' P_pose^-1 e with e = true - estimate, heading error wrapped."""

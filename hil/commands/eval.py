@@ -1,5 +1,6 @@
 """``hil eval paper``: the paper's Monte Carlo experiment on Dask, with report and plots;
-``hil eval calibrate``: the noise scales that make one run's innovations consistent."""
+``hil eval run``: one run of it to MCAP (:mod:`hil.eval_run`); ``hil eval calibrate``: the
+noise scales that make one run's innovations consistent."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Any
 
 from hil.argtypes import UsageError, finite_float, non_negative_int, positive_int
 from hil.outputs import add_force_argument, check_output_dir, staged_directory
+from slam.policy import DEFAULT_JACOBIANS, JACOBIAN_POLICIES
 
 #: default of --connect-timeout-s: a scheduler on the LAN answers in milliseconds; this bounds
 #: the wait on an address where nothing (or something that is not a scheduler) listens
@@ -141,11 +143,33 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     paper.add_argument("-o", "--out", required=True, type=Path, metavar="DIR")
     add_force_argument(paper)
     paper.set_defaults(func=run_paper_command)
+    run = evsub.add_parser(
+        "run",
+        help="one simulated SLAM run of the paper's experiment to MCAP (+ Foxglove layout)",
+        description="One EKF-SLAM run of the paper's point-sensor experiment (its world, noise "
+        "levels and seeding) to an MCAP with the estimate, the truth, the map, the "
+        "observations and every association decision; the Foxglove layout is written beside "
+        "it. (The field simulator, sensor-level logs, is hil simulate.)",
+    )
+    run.add_argument("--method", default="lsda", help="associator (known, nn, jcbb, lsda, ...)")
+    run.add_argument("--noise", default="low", choices=["low", "high"])
+    run.add_argument("--run", type=non_negative_int, default=0,
+                     help="run index >= 0 (selects the noise draw)")
+    run.add_argument("--seed", type=non_negative_int, default=0, help="experiment seed >= 0")
+    run.add_argument("--map", default=None, help="landmark CSV (default: the generated map)")
+    run.add_argument("--waypoints", type=positive_int, default=None, metavar="N",
+                     help="use only the first N >= 1 waypoints")
+    run.add_argument("--filter", default=DEFAULT_JACOBIANS, choices=list(JACOBIAN_POLICIES),
+                     help=f"Jacobian policy of the filter (default {DEFAULT_JACOBIANS})")
+    run.add_argument("-o", "--out", required=True,
+                     help="output .mcap file (the Foxglove layout is written beside it)")
+    add_force_argument(run)
+    run.set_defaults(func=run_run_command)
 
     cal = evsub.add_parser(
         "calibrate",
         help="noise scales of Q and R from one run's innovations (maximum likelihood)",
-        description="Runs one seeded run of the experiment (as hil simulate), then re-runs its "
+        description="Runs one seeded run of the experiment (as hil eval run), then re-runs its "
         "filter with the association decisions held fixed to find the scale factors of Q and "
         "R that maximise the likelihood of the innovations; prints them with 95 % intervals "
         "and writes them as a [filter_noise] table (-o) that --noise-config takes.",
@@ -154,8 +178,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     cal.add_argument("--noise", default="low", choices=["low", "high"])
     cal.add_argument("--run", type=non_negative_int, default=0, help="run index (noise draw)")
     cal.add_argument("--seed", type=non_negative_int, default=0, help="experiment seed")
-    cal.add_argument("--filter", default="fej", choices=["standard", "fej"],
-                     help="Jacobian policy (default fej)")
+    cal.add_argument("--filter", default=DEFAULT_JACOBIANS, choices=list(JACOBIAN_POLICIES),
+                     help=f"Jacobian policy (default {DEFAULT_JACOBIANS})")
     cal.add_argument("--route-waypoints", type=positive_int, metavar="N",
                      help="drive only the first N >= 1 waypoints (a short log)")
     cal.add_argument("--noise-config", type=Path, metavar="FILE",
@@ -164,6 +188,43 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                      help="write the suggestion as a [filter_noise] table")
     add_force_argument(cal)
     cal.set_defaults(func=run_calibrate_command)
+
+
+def run_run_command(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from hil.config import ConfigFileError
+    from hil.eval_run import LAYOUT, simulate_to_mcap
+    from hil.outputs import StagedFiles, check_output
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".mcap":
+        raise ConfigFileError(f"{out}: output must be a .mcap file")
+    map_file = Path(args.map) if args.map else None
+    inputs = [map_file] if map_file is not None else []
+    layout = out.with_name(LAYOUT.name)
+    for path in (out, layout):
+        check_output(path, force=args.force, inputs=inputs)
+    with StagedFiles(force=args.force, inputs=inputs) as staged:
+        tmp_out, tmp_layout = staged.add(out), staged.add(layout)
+        res = simulate_to_mcap(tmp_out, method=args.method, noise=args.noise,
+                               run_index=args.run, seed=args.seed, map_file=map_file,
+                               route_waypoints=args.waypoints, layout_path=tmp_layout,
+                               jacobians=args.filter)
+    totals: dict[str, Any] = res.totals()
+    nees = res.nees[: res.scans_done]
+    print(f"hil eval run: {args.method}/{args.noise} run {args.run} ({args.filter} filter): "
+          f"{res.scans_done} scans, "
+          f"mean pose NEES {float(np.nanmean(nees)):.2f}, associations {totals}, "
+          f"{res.duplicates} duplicate landmarks" + (f", FAILED: {res.failure}" if res.failure
+                                                     else ""))
+    times_ms = 1e3 * res.assoc_time_s[: res.scans_done]
+    if times_ms.size:  # measured, so reported here and kept out of the file
+        print(f"hil eval run: association time per scan (measured, not in the file): median "
+              f"{float(np.median(times_ms)):.3f} ms, max {float(times_ms.max()):.3f} ms")
+    print(f"hil eval run: wrote {out} and {layout} (Foxglove: open the file, then import the "
+          "layout)")
+    return 0
 
 
 def run_paper_command(args: argparse.Namespace) -> int:
@@ -176,8 +237,6 @@ def run_paper_command(args: argparse.Namespace) -> int:
         density = args.density
     else:
         density = ep.DEFAULT_DENSITY_PER_KM2
-    from slam.ekf import JACOBIAN_POLICIES
-
     scale = (1.0, 1.0) if args.noise_config is None else read_noise_config(args.noise_config)
     cfg = ep.PaperConfig(
         runs=args.runs,

@@ -7,7 +7,7 @@ is drawn from ``SeedSequence([seed, noise code, run index])`` inside the task, s
 the task gets the same run. Everything here is pure (no files, no clock, no parallelism):
 ``hil eval paper`` reads the files, runs :func:`run_task` on Dask with BLAS on one thread (so
 that the summation order, and with it every estimate, is the same on any worker), shows the
-progress and writes the report; ``hil simulate`` logs one task to MCAP.
+progress and writes the report; ``hil eval run`` logs one task to MCAP.
 
 Every task runs one Jacobian policy of the filter (``filters``: ``standard`` and ``fej``, on
 the same truth). Two scenarios: ``paper`` (Bailey's route, the paper's setting) and

@@ -13,11 +13,14 @@ from typing import Any
 import pytest
 
 import drivers
+from drivers.camera import CameraConfig
 from drivers.encoders.driver import EncoderDriverConfig
 from drivers.encoders.mapping import WheelSignalMapping
 from drivers.encoders.odometry import DiffDriveGeometry, DiffDriveOdometry, WheelNoise
 from drivers.errors import ConfigError
 from drivers.lifecycle import Backoff, ReopenPolicy
+from drivers.ptz.driver import PtzDriverConfig
+from drivers.ptz.visca_session import ViscaSessionConfig
 from drivers.rangefinder.codec import RangefinderConfig
 from hil_base.checks import Real, field_rules
 
@@ -31,6 +34,9 @@ VALID: dict[type, dict[str, Any]] = {
                          "kind": "speed"},
     RangefinderConfig: {},
     ReopenPolicy: {},
+    ViscaSessionConfig: {},
+    PtzDriverConfig: {},
+    CameraConfig: {},
 }
 # a mapping and dbc go together: give both when checking either
 PAIRED = {(EncoderDriverConfig, "dbc_path"): {"mapping": MAPPING},

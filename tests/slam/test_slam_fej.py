@@ -22,6 +22,7 @@ from slam.models import (
     RangeBearingModel,
     UnicycleModel,
 )
+from slam.sensor import MountedObservation
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
 EPS = 1e-6
@@ -34,7 +35,12 @@ MOTIONS = {
         0.1,
     ),
 }
-OBSERVATIONS = {"range-bearing": RangeBearingModel(), "cartesian": CartesianPointModel()}
+OBSERVATIONS = {
+    "range-bearing": RangeBearingModel(),
+    "cartesian": CartesianPointModel(),
+    # a sensor ahead of the axle, off-centre and turned (the runner's mounted sensor)
+    "mounted": MountedObservation(RangeBearingModel(), np.array([0.6, 0.15, 0.3])),
+}
 
 
 def null_space(pose: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
@@ -223,10 +229,24 @@ def test_first_estimates_and_the_linearisation_pose() -> None:
     np.testing.assert_array_equal(c.landmark_first_estimates, first)
     np.testing.assert_array_equal(c.lin_pose, propagated)
     assert c.jacobians == "fej"
-    # a removal drops the slots' records and keeps the others in slot order
-    ekf._drop_landmark_records([0])
-    np.testing.assert_array_equal(ekf._lm_first, first[1:])
     # a state set by hand without reset_linearisation: a clear error, not silent Jacobians
+    saved_x, saved_p = ekf.x.copy(), ekf.P.copy()
+    ekf.x, ekf.P = ekf.x[:5].copy(), ekf.P[:5, :5].copy()
+    with pytest.raises(ModelError, match="call reset_linearisation"):
+        ekf.predict_measurements([0])
+    ekf.x, ekf.P = saved_x, saved_p
+    # the first estimates are a registered landmark record: a removal drops the slots' rows
+    # and the survivors keep theirs in slot order, and so does a merge
+    assert "_lm_first" in ekf.landmark_records
+    ekf.augment(np.array([[12.0, 0.5]]), np.diag([0.01, 1e-4]))
+    third = ekf.landmarks[2].copy()
+    ekf.remove_landmarks([0])
+    np.testing.assert_array_equal(ekf.landmark_first_estimates, np.vstack((first[1], third)))
+    ekf.merge_landmarks(1, 0)
+    np.testing.assert_array_equal(ekf.landmark_first_estimates, third[None, :])
+    assert not np.array_equal(ekf.landmarks[0], third)  # the merge moved the estimate
+    ekf.x = np.concatenate((ekf.x, [1.0, 2.0]))
+    ekf.P = np.pad(ekf.P, ((0, 2), (0, 2))) + np.diag([0.0] * 5 + [1.0, 1.0])
     with pytest.raises(ModelError, match="call reset_linearisation"):
         ekf.predict_measurements([0])
     ekf.reset_linearisation()
@@ -274,13 +294,13 @@ def test_update_statistics(short_sim) -> None:
     nis = float(inn.nu @ np.linalg.solve(inn.S, inn.nu))
     ekf.update(z, np.diag([0.01, 1e-4]), [0, 1])
     st = ekf.last_update
-    assert st is not None and st.dof == 4 and st.revision == ekf.revision
+    assert st is not None and st.dof == 4
     assert st.nis == pytest.approx(nis, rel=1e-10)
     assert st.logdet == pytest.approx(math.log(np.linalg.det(inn.S)), rel=1e-10)
     for i in range(2):
         nu = inn.nu[2 * i : 2 * i + 2]
         s_ii = inn.S[2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
-        assert st.pair_nis[i] == pytest.approx(float(nu @ np.linalg.solve(s_ii, nu)), rel=1e-10)
+        assert st.pair_nis()[i] == pytest.approx(float(nu @ np.linalg.solve(s_ii, nu)), rel=1e-10)
 
 
 @pytest.mark.parametrize("model", list(OBSERVATIONS.values()), ids=list(OBSERVATIONS))
