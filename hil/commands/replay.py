@@ -129,6 +129,7 @@ def replay(
     )
     from logs import Recorder
     from slam import OdometryIncrementModel, RangeBearingModel, SectorFov
+    from slam.association.prediction import CHI2_2_GATE
     from slam.evaluation.scoring import score_run
     from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, associate_by_time
     from slam.runner import Decision, LandmarkManagement, SlamRunner
@@ -162,7 +163,8 @@ def replay(
     with Recorder(out, overwrite=True, mode="offline",
                   metadata={"source": log.name, "method": da, "filter": jacobians,
                             "management": "on" if management else "off"}) as rec:
-        writer = SlamRunWriter(rec, da)
+        writer = SlamRunWriter(rec, da, nis_gate=None if da == "known" else CHI2_2_GATE,
+                               jacobians=jacobians)
 
         def on_decision(d: Decision, ekf: Any) -> None:
             slots = runner.book.confirmed_slots()
@@ -177,6 +179,8 @@ def replay(
                 new=[at[i] for i in d.new], discarded=[at[i] for i in d.discarded],
                 joint_nis=d.joint_nis, fallbacks=d.fallbacks,
             )
+            writer.write_nis(d.stamp_ns, ekf.last_update if d.joint_dof else None,
+                             [lid for _, lid in d.pairs])
             if progress is not None:
                 progress()
 

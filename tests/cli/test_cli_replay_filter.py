@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 
 from hil.cli import main
 from hil.commands.replay import replay
+from logs import read_messages
 from slam.policy import DEFAULT_JACOBIANS
 from tests.cli.test_cli_replay import landmarks, write_log
 
@@ -48,6 +49,12 @@ def test_filter_option_in_metadata_and_results(loop: Path, tmp_path: Path) -> No
         with out.open("rb") as f:
             meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
         assert any(m.get("filter") == want for m in meta.values())
+        nis = [r.decode() for r in read_messages([out], topics=["/slam/nis"])]
+        assert len(nis) == 200  # one per decision (40 s at 5 Hz)
+        assert all(m.jacobians == want and not m.gated for m in nis)  # known: not gated
+        updated = [m for m in nis if m.nis is not None]
+        assert updated and all(m.lower < m.dof < m.upper for m in updated)
+        assert sum(len(m.pair_nis) for m in updated) == 297  # every true match of the log
         assert json.loads((rep / "results.json").read_text())["filter"] == want
         assert f"filter: `{want}`" in (rep / "report.md").read_text()
     with pytest.raises(SystemExit) as exc:  # argparse: usage error, exit 2
