@@ -19,7 +19,8 @@ from hil.eval_paper import world_config
 from hil.slam_mcap import SlamRunWriter
 from logs import Recorder
 from slam.association.base import AssociationResult, Scan
-from slam.ekf import EkfSlam
+from slam.association.prediction import CHI2_2_GATE
+from slam.ekf import DEFAULT_JACOBIANS, EkfSlam, JacobianPolicy
 from slam.evaluation import RunResult, run_method
 from slam.evaluation.experiment import ExperimentConfig, build_world, simulate_task
 
@@ -38,6 +39,7 @@ def simulate_to_mcap(
     map_file: Path | None = None,
     route_waypoints: int | None = None,
     layout_path: Path | None = None,
+    jacobians: JacobianPolicy = DEFAULT_JACOBIANS,
 ) -> RunResult:
     """Run one seeded SLAM run and write it to ``out`` (and the layout to ``layout_path``,
     default beside ``out``). Replaces existing files: the command applies :mod:`hil.outputs`."""
@@ -47,9 +49,10 @@ def simulate_to_mcap(
     dt_ns = round(world.vehicle.control_dt_s * 1e9)
     # offline: chunks by size and log time, no timer, so the same seed gives the same bytes
     with Recorder(out, overwrite=True, mode="offline",
-                  metadata={"method": method, "noise": noise,
+                  metadata={"method": method, "noise": noise, "filter": jacobians,
                             "world": world.description}) as rec:
-        writer = SlamRunWriter(rec, method)
+        writer = SlamRunWriter(rec, method, nis_gate=None if method == "known" else CHI2_2_GATE,
+                               jacobians=jacobians)
         writer.write_truth_map(EPOCH_NS, world.landmarks)
 
         def on_scan(k: int, ekf: EkfSlam, scan: Scan, result: AssociationResult) -> None:
@@ -65,7 +68,10 @@ def simulate_to_mcap(
                 discarded=result.discarded,
                 joint_nis=result.diagnostics.joint_nis, fallbacks=result.diagnostics.fallbacks,
             )
+            writer.write_nis(t_ns, ekf.last_update if result.pairs else None,
+                             [j for _, j in result.pairs])
 
-        result = run_method(sim, method, seed=assoc_seed, run_index=run_index, on_scan=on_scan)
+        result = run_method(sim, method, seed=assoc_seed, run_index=run_index, on_scan=on_scan,
+                            jacobians=jacobians)
     shutil.copyfile(LAYOUT, layout_path if layout_path is not None else out.with_name(LAYOUT.name))
     return result

@@ -99,7 +99,8 @@ def _run_section(r: Mapping[str, Any]) -> list[str]:
     s = r["stream"]
     lines = [
         f"## `{r['method']}`", "",
-        f"- landmark management: {'on' if r['management'] else 'off'}; field of view: "
+        f"- filter: `{r.get('filter', '?')}`; landmark management: "
+        f"{'on' if r['management'] else 'off'}; field of view: "
         f"{r['field_of_view'] or 'none (every landmark predicted)'}",
         f"- initial pose {[round(v, 4) for v in r['initial_pose']['pose']]} from the "
         f"{r['initial_pose']['from']}",

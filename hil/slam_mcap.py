@@ -3,7 +3,9 @@
 Per scan: ``/slam/pose`` and ``/groundtruth/pose`` (``foxglove.PoseInFrame``),
 ``/slam/pose_covariance``, ``/slam/map`` (``foxglove.SceneUpdate``: each landmark a flat
 sphere sized and turned as its 2-sigma covariance ellipse, and the estimated path),
-``/groundtruth/landmarks`` (once), ``/perception/landmarks``, ``/slam/associations`` and
+``/groundtruth/landmarks`` (once), ``/perception/landmarks``, ``/slam/associations``,
+``/slam/nis`` (the update's NIS with its chi-square bounds, each pairing's, and the NIS per dof
+over the last :data:`NIS_WINDOW_S` seconds with its bounds: consistency without the truth) and
 ``/tf`` (map -> base_link). With ``points=True`` also ``/slam/landmark_points``
 (``foxglove.PointCloud``: the landmark means x, y, z float32 + id uint32, which Rerun converts
 to Points3D) and ``/slam/path`` (``foxglove.PosesInFrame``: Rerun's InstancePoses3D) each time
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -53,7 +56,10 @@ from logs.schemas import (
     LandmarkObservations,
     PoseCovariance,
     SlamAssociations,
+    SlamNis,
 )
+from slam.ekf import UpdateInnovation
+from slam.evaluation.consistency import DEFAULT_WINDOW_S, nis_bounds
 
 MAP_FRAME = "map"
 ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
@@ -66,6 +72,14 @@ DETECTION_COLORS = {
     "discarded": Color(r=1.0, g=0.2, b=0.2, a=1.0),
     "left out": Color(r=0.6, g=0.6, b=0.6, a=1.0),
 }
+
+
+#: the window of /slam/nis's windowed NIS
+NIS_WINDOW_S = DEFAULT_WINDOW_S
+
+
+def _opt(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
 
 
 def _stamp(t_ns: int) -> Timestamp:
@@ -139,6 +153,41 @@ class SlamRunWriter:
     #: a pose joins the path when it is this far from the last one kept (0: every pose)
     path_min_step_m: float = 0.0
     _map_ns: int | None = None
+    #: the pairings' individual gate (None: not gated, ``known``), for the window's bounds
+    nis_gate: float | None = None
+    jacobians: str = ""
+    _window: deque[tuple[int, float, int]] = field(default_factory=deque)
+
+    def write_nis(self, t_ns: int, stats: UpdateInnovation | None,
+                  landmark_ids: list[int]) -> None:
+        """``/slam/nis`` of one scan: ``stats`` of its update (None when nothing was paired)
+        and the landmark of each pairing, in the update's order."""
+        win = self._window
+        if stats is not None:
+            win.append((t_ns, stats.nis, stats.dof))
+        horizon = t_ns - round(NIS_WINDOW_S * 1e9)
+        while win and win[0][0] <= horizon:
+            win.popleft()
+        dof = sum(d for _, _, d in win)
+        per_dof = wlo = whi = None
+        if dof:
+            per_dof = sum(v for _, v, _ in win) / dof
+            lo, hi = nis_bounds(dof, gate=self.nis_gate)
+            wlo, whi = float(lo), float(hi)
+        msg = SlamNis(stamp_ns=t_ns, window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof,
+                      window_lower=wlo, window_upper=whi, gated=self.nis_gate is not None,
+                      jacobians=self.jacobians)
+        if stats is not None:
+            lo, hi = nis_bounds(stats.dof)
+            msg = SlamNis(
+                stamp_ns=t_ns, nis=stats.nis, dof=stats.dof,
+                lower=_opt(float(lo) * stats.dof), upper=_opt(float(hi) * stats.dof),
+                pair_nis=tuple(float(v) for v in stats.pair_nis()),
+                pair_landmark_ids=tuple(int(j) for j in landmark_ids),
+                window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof, window_lower=wlo,
+                window_upper=whi, gated=self.nis_gate is not None, jacobians=self.jacobians,
+            )
+        self.recorder.write("/slam/nis", msg, log_time_ns=t_ns)
 
     def write_truth_map(self, t_ns: int, landmarks_xy: np.ndarray) -> None:
         spheres = [

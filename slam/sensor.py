@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
 from slam.errors import ModelError
-from slam.models.observation import ObservationModel
+from slam.models.observation import FejObservationModel, ObservationModel
 
 
 class FieldOfView(Protocol):
@@ -105,6 +105,38 @@ class MountedObservation:
 
     def residual(self, z: np.ndarray, zhat: np.ndarray) -> np.ndarray:
         return self.model.residual(z, zhat)
+
+    # ---- FEJ (slam.models.FejObservationModel), when the mounted model has it ------------
+    def _fej(self) -> FejObservationModel:
+        if not all(hasattr(self.model, m)
+                   for m in ("predict_batch_fej", "fej_inverse_pose_jacobian")):
+            raise ModelError(f"{type(self.model).__name__} has no FEJ Jacobians: a filter with "
+                             "jacobians='fej' cannot use it (use 'standard')")
+        return cast(FejObservationModel, self.model)
+
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``zhat`` from the sensor at ``pose (+) mount`` and the Jacobians at the sensor pose
+        of ``lin_pose`` chained through ``ds/dpose`` at ``lin_pose``. The rotation direction
+        ``[J p; 1]`` at ``lin_pose`` maps to ``[J s; 1]`` at its sensor pose, so the mounted
+        model keeps the base model's null space."""
+        fej = self._fej()
+        sensor, _ = compose(np.asarray(pose, dtype=float), self.mount_pose)
+        lin_sensor, jac = compose(np.asarray(lin_pose, dtype=float), self.mount_pose)
+        z, h_sensor, h_lm = fej.predict_batch_fej(sensor, landmarks_xy, lin_sensor,
+                                                  lin_landmarks_xy)
+        return z, h_sensor @ jac, h_lm
+
+    def fej_inverse_pose_jacobian(self, pose: np.ndarray, landmark_xy: np.ndarray) -> np.ndarray:
+        """The base model's FEJ ``G_pose`` at the sensor pose of ``pose``, chained through
+        ``ds/dpose``: ``[I, J (l - p)]`` again (the mount's offset cancels)."""
+        lin_sensor, jac = compose(np.asarray(pose, dtype=float), self.mount_pose)
+        return self._fej().fej_inverse_pose_jacobian(lin_sensor, landmark_xy) @ jac
 
     def to_robot_xy(self, z: np.ndarray) -> np.ndarray:
         """The measurements as robot-frame points (n, 2): the mount applied to the sensor-frame

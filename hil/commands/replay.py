@@ -35,6 +35,7 @@ from hil.argtypes import finite_float
 from hil.config import ConfigFileError
 from hil.outputs import StagedFiles, add_force_argument, check_output, check_output_dir
 from slam.errors import SlamError
+from slam.policy import DEFAULT_JACOBIANS, JACOBIAN_POLICIES
 
 if TYPE_CHECKING:
     from slam.evaluation.scoring import RunScore
@@ -78,6 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "landmarks tentative until seen twice within 5 decisions, removal of "
                    "landmarks in view and not seen 5 times; needs --max-range-m for the "
                    "removal); default off: on the MRCLAM data it lost rarely seen landmarks")
+    p.add_argument("--filter", choices=JACOBIAN_POLICIES, default=DEFAULT_JACOBIANS,
+                   help=f"the filter's Jacobian policy (default {DEFAULT_JACOBIANS}; docs/slam.md)")
     p.add_argument("--reorder-window-s", type=finite_float(at_least=0.0), default=1.0,
                    help="messages are put in stamp order within this window (default 1 s); "
                    "an older one is dropped and counted")
@@ -192,6 +195,7 @@ def replay_runs(
     overrides: dict[str, Any] | None = None,
     map_period_s: float | None = None,
     tap: Callable[[Any], None] | None = None,
+    jacobians: str = DEFAULT_JACOBIANS,
 ) -> list[dict[str, Any]]:
     """SLAM over ``log`` once per ``(method, out)`` of ``runs``, from one pass over the log:
     the stages (or the decoded topics) feed one :class:`SlamStage` per run. A log without the
@@ -200,7 +204,8 @@ def replay_runs(
     ``overrides`` are the stages' (``hil perceive``'s ``--no-blobs`` and ``--config``).
     ``progress()`` is called after each decision of the first run; ``tap(decoded)`` with every
     message the stages (or the log) give, before the SLAM stages see it. The time of the shared
-    stages (decode, perception) is each run's; their sum is not the wall time."""
+    stages (decode, perception) is each run's; their sum is not the wall time. ``jacobians``:
+    the filter's Jacobian policy (``slam.policy``)."""
     from hil.pipeline.slam_stage import DEFAULT_MAP_PERIOD_NS, SlamOptions, SlamStage
     from hil.pipeline.stages import FieldReplay, PipelineError
     from hil.stream import LANDMARKS_TOPIC, ODOMETRY_TOPIC, StreamCounts, read_truth
@@ -218,7 +223,7 @@ def replay_runs(
                  else int(round(map_period_s * 1e9)))
     base = SlamOptions(max_range_m=max_range_m, fov_deg=fov_deg, management=management,
                        reorder_window_ns=int(round(reorder_window_s * 1e9)),
-                       map_period_ns=period_ns)
+                       map_period_ns=period_ns, jacobians=jacobians)
     field: FieldReplay | None = None
     times: dict[str, float] = defaultdict(float)
     cpu: dict[str, float] = defaultdict(float)
@@ -251,7 +256,7 @@ def replay_runs(
         for i, (da, out) in enumerate(runs):
             rec = files.enter_context(Recorder(
                 out, overwrite=True, mode="offline",
-                metadata={"source": log.name, "method": da,
+                metadata={"source": log.name, "method": da, "filter": jacobians,
                           "management": "on" if management else "off",
                           "stages": "on" if use_stages else "off"}))
             counts = StreamCounts(truth=truth_counts.truth, dropped=truth_counts.dropped.copy())
@@ -285,6 +290,7 @@ def replay_runs(
         results: dict[str, Any] = {
             "log": log.name,
             "method": da,
+            "filter": jacobians,
             "stages": use_stages,
             "management": mgmt.__dict__ if mgmt is not None else None,
             "field_of_view": None if fov is None else {
@@ -394,7 +400,8 @@ def run(args: argparse.Namespace) -> int:
         tmp_out = staged.add(out)
         res = replay(log, tmp_out, da=args.da, rate=args.rate, max_range_m=args.max_range_m,
                      fov_deg=args.fov_deg, management=args.manage,
-                     reorder_window_s=args.reorder_window_s, progress=bar.update)
+                     reorder_window_s=args.reorder_window_s, progress=bar.update,
+                     jacobians=args.filter)
         if args.report is not None:
             write_report([res], {n: staged.add(args.report / n) for n in report_names()})
             shutil.copyfile(LAYOUT, staged.add(args.report / LAYOUT.name))

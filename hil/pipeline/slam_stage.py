@@ -55,8 +55,10 @@ from hil.stream import (
 )
 from logs import Recorder
 from slam import OdometryIncrementModel, RangeBearingModel, SectorFov
+from slam.association.prediction import CHI2_2_GATE
 from slam.errors import SlamError
 from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, Trajectory, associate_by_time
+from slam.policy import DEFAULT_JACOBIANS
 from slam.runner import (
     Decision,
     LandmarkManagement,
@@ -87,6 +89,7 @@ class SlamOptions:
     path_min_step_m: float = 0.05  # the path drawn: a pose every 5 cm (0: every decision)
     copy_topics: tuple[str, ...] = COPY_TOPICS
     draw_detections: bool = True  # /slam/detections when the landmarks come with pixels
+    jacobians: str = DEFAULT_JACOBIANS  # the filter's Jacobian policy (slam.policy)
 
     def fov(self) -> SectorFov | None:
         if self.max_range_m is None:
@@ -120,7 +123,9 @@ class SlamStage:
         self.last_ns: int | None = None
         self.writer = SlamRunWriter(recorder, self.options.da, points=True,
                                     map_period_ns=self.options.map_period_ns,
-                                    path_min_step_m=self.options.path_min_step_m)
+                                    path_min_step_m=self.options.path_min_step_m,
+                                    nis_gate=None if self.options.da == "known" else CHI2_2_GATE,
+                                    jacobians=self.options.jacobians)
         self.fov = self.options.fov()
         self.management = LandmarkManagement() if self.options.management else None
         self._initial = None if initial_pose is None else np.asarray(initial_pose, dtype=float)
@@ -226,7 +231,8 @@ class SlamStage:
         return SlamRunner(
             OdometryIncrementModel(), RangeBearingModel(), self.options.da,
             initial_pose=initial, initial_pose_cov=np.zeros((3, 3)), fov=self.fov,
-            management=self.management)
+            management=self.management,
+            filter_options={"jacobians": self.options.jacobians})
 
     def _true_pose_at(self, stamp_ns: int) -> np.ndarray | None:
         tr = self.truth
@@ -279,6 +285,8 @@ class SlamStage:
             joint_nis=d.joint_nis, fallbacks=d.fallbacks,
             landmark_ids=[int(v) for v in runner.book.ids[slots]],
         )
+        self.writer.write_nis(d.stamp_ns, ekf.last_update if d.joint_dof else None,
+                              [lid for _, lid in d.pairs])
         if pixels is not None:
             self.writer.write_detections(d.stamp_ns, pixels, decision_outcomes(d, len(pixels)),
                                          _set_true_ids(d))

@@ -16,9 +16,11 @@ import numpy as np
 
 from slam.association import make_associator
 from slam.association.base import AssociationResult, Scan
+from slam.association.prediction import CHI2_2_AUGMENT, CHI2_2_GATE
 from slam.association.scoring import OUTCOMES
-from slam.ekf import EkfSlam, UpdateForm
+from slam.ekf import DEFAULT_JACOBIANS, EkfSlam, JacobianPolicy, UpdateForm
 from slam.errors import SlamError
+from slam.evaluation.consistency import PAIR_NIS_HIGH, PAIR_NIS_LOW
 from slam.evaluation.ideal import TruthLinearisedMotion, TruthLinearisedObservation
 from slam.evaluation.metrics import map_errors, pose_nees
 from slam.models.motion import BicycleModel
@@ -66,6 +68,18 @@ class RunResult:
     scans_done: int = 0
     assoc_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,), not reproducible
     cpu_time_s: float = 0.0  # process CPU time of the whole run, not reproducible
+    jacobians: str = "standard"  # the filter's Jacobian policy (slam.ekf.JACOBIAN_POLICIES)
+    # innovation statistics per scan (slam.evaluation.consistency), no truth needed:
+    nis: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) joint NIS, NaN if none
+    nis_dof: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,) 2 x pairs
+    pair_nis_sum: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) sum over pairs
+    pair_nis_high: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+    pair_nis_low: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+    # pairings whose own NIS is above the pairing gate chi2(2, 0.99) / the new-landmark gate
+    # chi2(2, 0.999): for `known` (every true match paired) the true matches that a gated
+    # associator could not have paired / would have added again
+    gate_counts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))  # (K, 2)
+    nis_gate: float | None = None  # the individual gate the pairings passed (None: known)
     counts: dict[str, int] = field(default_factory=dict)  # the runner's counts (management)
 
     def totals(self) -> dict[str, int]:
@@ -119,6 +133,7 @@ def run_method(
     ideal_ekf: bool = False,
     on_scan: ScanCallback | None = None,
     management: LandmarkManagement | None = None,
+    jacobians: JacobianPolicy | None = None,
 ) -> RunResult:
     """Run EKF-SLAM with association ``method`` over ``sim``. A :class:`SlamError` (e.g. a
     :class:`CovarianceError`) or a broken association contract (``ValueError`` from
@@ -129,11 +144,20 @@ def run_method(
     ``ideal_ekf``: linearise at the true state (:mod:`slam.evaluation.ideal`), a diagnostic;
     the result's method is then ``"<method>+ideal"``.
 
+    ``jacobians``: the filter's Jacobian policy (:data:`slam.ekf.JACOBIAN_POLICIES`); None is
+    the library default, or ``"standard"`` with ``ideal_ekf`` (whose Jacobians are the
+    truth's: it cannot be combined with ``"fej"``).
+
     ``on_scan(k, ekf, scan, result)`` is called after scan ``k``'s update (for logging a run:
     it must not modify the filter); ``result.diagnostics.time_s`` is set by then.
     ``management``: landmark management (:class:`slam.runner.LandmarkManagement`; None: off).
     """
     cpu0 = time.process_time()
+    if jacobians is None:
+        jacobians = "standard" if ideal_ekf else DEFAULT_JACOBIANS
+    if ideal_ekf and jacobians != "standard":
+        raise SlamError("the ideal EKF linearises at the truth: it has no Jacobian policy "
+                        f"{jacobians!r} (use 'standard')")
     vehicle, noise = sim.vehicle, sim.noise
     fov = SensorFov(vehicle.max_range_m, vehicle.front_half_plane)
     motion: Any = BicycleModel(vehicle.wheelbase_m)
@@ -146,7 +170,8 @@ def run_method(
     runner = SlamRunner(
         motion, observation, make_associator(method, seed=seed, fov=fov, **(options or {})),
         initial_pose=sim.initial_estimate, initial_pose_cov=noise.initial_pose_cov,
-        control_cov=noise.control_cov, fov=fov, filter_options={"update_form": update_form},
+        control_cov=noise.control_cov, fov=fov,
+        filter_options={"update_form": update_form, "jacobians": jacobians},
         full_check_every=FULL_CHECK_EVERY, require_true_ids=True, hooks=hooks,
         management=management,
         on_decision=None if on_scan is None
@@ -159,8 +184,11 @@ def run_method(
         # a filter that lost positive definiteness, or an associator that broke its contract:
         # the run ends here and says why; the experiment goes on
         failure = f"scan {runner.n_decisions}: {type(exc).__name__}: {exc}"
-    return _run_result(sim, runner, f"{method}+ideal" if ideal_ekf else method, run_index,
-                       seed, failure, time.process_time() - cpu0)
+    result = _run_result(sim, runner, f"{method}+ideal" if ideal_ekf else method, run_index,
+                         seed, failure, time.process_time() - cpu0)
+    result.jacobians = jacobians
+    result.nis_gate = None if method == "known" else CHI2_2_GATE
+    return result
 
 
 def _run_result(
@@ -176,10 +204,23 @@ def _run_result(
     outcomes = np.zeros((k_scans, len(OUTCOMES)), dtype=np.int64)
     n_pred = np.zeros(k_scans, dtype=np.int64)
     times = np.zeros(k_scans)
+    nis = np.full(k_scans, np.nan)
+    nis_dof = np.zeros(k_scans, dtype=np.int64)
+    pair_sum = np.zeros(k_scans)
+    pair_high = np.zeros(k_scans, dtype=np.int64)
+    pair_low = np.zeros(k_scans, dtype=np.int64)
+    gate_counts = np.zeros((k_scans, 2), dtype=np.int64)
     for k, d in enumerate(log.decisions):
         est[k], covs[k] = d.pose, d.pose_cov
         assert d.outcomes is not None  # require_true_ids
         outcomes[k], n_pred[k], times[k] = d.outcomes, d.n_predicted, d.time_s
+        if d.joint_dof:
+            pn = d.pair_nis
+            nis[k], nis_dof[k] = d.joint_nis, d.joint_dof
+            pair_sum[k] = float(np.sum(pn))
+            pair_high[k] = int(np.sum(pn > PAIR_NIS_HIGH))
+            pair_low[k] = int(np.sum(pn < PAIR_NIS_LOW))
+            gate_counts[k] = (int(np.sum(pn > CHI2_2_GATE)), int(np.sum(pn > CHI2_2_AUGMENT)))
     true_poses = sim.route.poses[sim.scan_steps]
     nees = np.full(k_scans, np.nan)
     nees[:done] = pose_nees(true_poses[:done], est[:done], covs[:done])
@@ -190,5 +231,6 @@ def _run_result(
         n_predicted=n_pred, final_landmarks=log.landmarks, final_landmark_covs=log.landmark_covs,
         slot_owner=owner, duplicates=log.duplicates or 0, fallbacks=log.fallbacks,
         failure=failure, scans_done=done, assoc_time_s=times, cpu_time_s=cpu_s,
-        counts=log.counts,
+        counts=log.counts, nis=nis, nis_dof=nis_dof, pair_nis_sum=pair_sum,
+        pair_nis_high=pair_high, pair_nis_low=pair_low, gate_counts=gate_counts,
     )

@@ -5,6 +5,14 @@ Each model gives the predicted measurement with its Jacobians ``H_pose`` (2, 3) 
 with ``G_pose`` (2, 3) and ``G_z`` (2, 2), the residual (bearing wrapped), and the
 measurement as a Cartesian point in the robot frame. ``predict_batch`` is the vectorised
 form over n landmarks, used by the shared prediction of the associators.
+
+Both models are functions of the landmark in the robot frame, ``z = m(R(th)' (l - p))``, and
+both inverses are ``l = p + R(th) f(z)``. So ``H_pose [J p; 1] + H_landmark J l = 0`` and
+``H_pose [I; 0] + H_landmark = 0`` at any point (the global rotation and translation are not
+observed), and ``G_pose = [I, J (l - p)]``. The First-Estimates-Jacobian filter evaluates
+``H`` at the propagated pose and each landmark's first estimate (``predict_batch`` there) and
+``G_pose`` at the propagated pose and the new landmark's estimate
+(:meth:`fej_inverse_pose_jacobian`), docs/slam.md.
 """
 
 from __future__ import annotations
@@ -38,6 +46,22 @@ class ObservationModel(Protocol):
     def residual(self, z: np.ndarray, zhat: np.ndarray) -> np.ndarray: ...
 
     def to_robot_xy(self, z: np.ndarray) -> np.ndarray: ...
+
+
+class FejObservationModel(ObservationModel, Protocol):
+    """An observation model the First-Estimates-Jacobian filter can use."""
+
+    def fej_inverse_pose_jacobian(
+        self, pose: np.ndarray, landmark_xy: np.ndarray
+    ) -> np.ndarray: ...
+
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -96,6 +120,32 @@ class _PointLandmarkModel:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``zhat`` of ``landmarks_xy`` (n, 2) seen from ``pose`` and the Jacobians at
+        ``lin_pose`` and ``lin_landmarks_xy`` (n, 2): what ``predict_batch`` gives at each
+        point, in one call (the FEJ filter's measurement prediction)."""
+        z, _, _ = self.predict_batch(pose, landmarks_xy)
+        _, h_pose, h_lm = self.predict_batch(lin_pose, lin_landmarks_xy)
+        if h_pose.shape[0] != z.shape[0]:
+            raise ModelError(f"{h_pose.shape[0]} linearisation points for {z.shape[0]} landmarks")
+        return z, h_pose, h_lm
+
+    def fej_inverse_pose_jacobian(self, pose: np.ndarray, landmark_xy: np.ndarray) -> np.ndarray:
+        """``G_pose`` (2, 3) of the inverse ``l = p + R(th) f(z)`` expressed through the pose
+        and the landmark it gives: ``[[1, 0, -(ly - y)], [0, 1, lx - x]] = [I, J (l - p)]``.
+        At the pose of :meth:`inverse` it is that method's ``G_pose``; the FEJ filter passes
+        the propagated pose, so that the new landmark's row of the rotation direction is
+        ``J l``."""
+        dx = float(landmark_xy[0]) - float(pose[0])
+        dy = float(landmark_xy[1]) - float(pose[1])
+        return np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx]])
+
 
 class RangeBearingModel(_PointLandmarkModel):
     """z = [range_m, bearing_rad]: ``range = |l - p|``, ``bearing = atan2(dy, dx) - heading``."""
@@ -104,14 +154,46 @@ class RangeBearingModel(_PointLandmarkModel):
         self, pose: np.ndarray, landmarks_xy: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pose, dx, dy = _offsets(pose, landmarks_xy)
+        q, r = self._ranges(dx, dy)
+        z = self._measure(pose, dx, dy, r)
+        h_pose, h_lm = self._jacobians(dx, dy, q, r)
+        return z, h_pose, h_lm
+
+    def predict_batch_fej(
+        self,
+        pose: np.ndarray,
+        landmarks_xy: np.ndarray,
+        lin_pose: np.ndarray,
+        lin_landmarks_xy: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pose, dx, dy = _offsets(pose, landmarks_xy)
+        z = self._measure(pose, dx, dy, self._ranges(dx, dy)[1])
+        _, lx, ly = _offsets(lin_pose, lin_landmarks_xy)
+        if lx.shape != dx.shape:
+            raise ModelError(f"{lx.size} linearisation points for {dx.size} landmarks")
+        h_pose, h_lm = self._jacobians(lx, ly, *self._ranges(lx, ly))
+        return z, h_pose, h_lm
+
+    @staticmethod
+    def _ranges(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = dx * dx + dy * dy
         r = np.sqrt(q)
         if np.any(r < _MIN_RANGE_M):
             raise ModelError("a landmark coincides with the sensor: bearing undefined")
-        n = dx.shape[0]
-        z = np.empty((n, 2))
+        return q, r
+
+    @staticmethod
+    def _measure(pose: np.ndarray, dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:
+        z = np.empty((dx.shape[0], 2))
         z[:, 0] = r
         z[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[2])
+        return z
+
+    @staticmethod
+    def _jacobians(
+        dx: np.ndarray, dy: np.ndarray, q: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n = dx.shape[0]
         h_lm = np.empty((n, 2, 2))
         h_lm[:, 0, 0] = dx / r
         h_lm[:, 0, 1] = dy / r
@@ -120,7 +202,7 @@ class RangeBearingModel(_PointLandmarkModel):
         h_pose = np.zeros((n, 2, 3))
         h_pose[:, :, :2] = -h_lm
         h_pose[:, 1, 2] = -1.0
-        return z, h_pose, h_lm
+        return h_pose, h_lm
 
     def inverse(self, pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pose = _pose(pose)

@@ -124,7 +124,10 @@ def _topics(path: Path) -> list[str]:
 
 def test_replay_known_is_exact_and_close_to_the_truth(log_path: Path, tmp_path: Path) -> None:
     out = tmp_path / "out.mcap"
-    res = replay(log_path, out, da="known", max_range_m=8.0, fov_deg=120.0, management=True)
+    # the standard filter, where the 0.5 m below was measured (FEJ: 0.755 m on this log, its
+    # map inside its covariance too: tests/cli/test_cli_replay_filter.py)
+    res = replay(log_path, out, da="known", max_range_m=8.0, fov_deg=120.0, management=True,
+                 jacobians="standard")
     score, log = res["_score"], res["_log"]
     n_sets = 40 * 20 // OBS_EVERY
     assert score.decisions == n_sets == res["stream"]["observation_sets"]

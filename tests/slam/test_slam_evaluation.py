@@ -75,7 +75,10 @@ def test_scorer() -> None:
 
 
 def test_known_association_is_consistent_in_low_noise(short_world) -> None:
-    runs = [run_method(_sim(short_world, r), "known", run_index=r) for r in range(5)]
+    runs = [
+        run_method(_sim(short_world, r), "known", run_index=r, jacobians="standard")
+        for r in range(5)
+    ]
     s = summarize(runs, short_world[0])
     lo, hi = nees_bounds(5)
     assert (round(lo, 4), round(hi, 4)) == (1.2524, 5.4977)
@@ -94,7 +97,10 @@ def test_known_association_is_consistent_in_low_noise(short_world) -> None:
 
 
 def test_nn_on_the_same_runs(short_world) -> None:
-    runs = [run_method(_sim(short_world, r), "nn", run_index=r) for r in range(5)]
+    runs = [
+        run_method(_sim(short_world, r), "nn", run_index=r, jacobians="standard")
+        for r in range(5)
+    ]
     s = summarize(runs, short_world[0])
     assert s.outcomes == {"tp": 13090, "fp": 0, "false_new": 18, "discarded": 127, "tn": 410}
     assert s.observations == 13645  # the same observations as known: a paired comparison
@@ -138,7 +144,10 @@ def test_ideal_ekf_separates_linearisation_from_association(short_world) -> None
     linearised at the truth (the ideal EKF oracle) it is consistent. So the inconsistency of
     ``known`` is the EKF's own, not the association's nor a bug."""
     high = LOW_NOISE.scaled(10.0, "high")
-    plain = [run_method(_sim(short_world, r, high), "known", run_index=r) for r in range(5)]
+    plain = [
+        run_method(_sim(short_world, r, high), "known", run_index=r, jacobians="standard")
+        for r in range(5)
+    ]
     ideal = [
         run_method(_sim(short_world, r, high), "known", run_index=r, ideal_ekf=True)
         for r in range(5)
@@ -150,6 +159,35 @@ def test_ideal_ekf_separates_linearisation_from_association(short_world) -> None
     assert float(np.mean(si.mean_nees)) == pytest.approx(2.33178, abs=1e-4)
     assert si.fractions.inside == pytest.approx(199 / 203)
     assert si.position_rmse_m < sp.position_rmse_m
+
+
+def test_fej_is_consistent_where_the_standard_ekf_is_not(short_world) -> None:
+    """The same 5 high-noise runs with known association as the test above: the FEJ filter is
+    inside the bounds where the standard one is not, and more accurate; the NIS of both is
+    about 1 per dof (the standard filter's over-confidence is in directions the innovations do
+    not see)."""
+    high = LOW_NOISE.scaled(10.0, "high")
+    sims = [_sim(short_world, r, high) for r in range(5)]
+    std = summarize([run_method(s, "known", run_index=r, jacobians="standard")
+                     for r, s in enumerate(sims)], short_world[0])
+    fej = summarize([run_method(s, "known", run_index=r, jacobians="fej")
+                     for r, s in enumerate(sims)], short_world[0])
+    assert fej.jacobians == "fej" and std.jacobians == "standard"
+    # golden numbers of this seeded experiment (5 runs x 203 scans)
+    assert float(np.mean(fej.mean_nees)) == pytest.approx(2.785337, abs=1e-5)
+    assert fej.fractions.inside == pytest.approx(198 / 203)
+    assert std.fractions.inside == pytest.approx(34 / 203)
+    assert fej.position_rmse_m == pytest.approx(1.52489, abs=1e-4)
+    assert std.position_rmse_m == pytest.approx(2.54770, abs=1e-4)
+    assert fej.outcomes == std.outcomes  # the same observations, all true matches
+    assert std.nis_per_dof == pytest.approx(1.0046, abs=1e-4)
+    assert fej.nis_per_dof == pytest.approx(1.0072, abs=1e-4)
+    # low noise, the runs of the first test
+    low = summarize([run_method(_sim(short_world, r), "known", run_index=r, jacobians="fej")
+                     for r in range(5)], short_world[0])
+    assert float(np.mean(low.mean_nees)) == pytest.approx(2.235777, abs=1e-5)
+    assert low.fractions.inside == pytest.approx(194 / 203)
+    assert low.position_rmse_m == pytest.approx(0.48095, abs=1e-4)
 
 
 def test_ideal_models_need_the_truth() -> None:

@@ -192,13 +192,14 @@ def test_known_follows_the_slots_through_management() -> None:
 
 def test_management_removes_the_duplicates_of_the_experiment() -> None:
     """High noise, Bailey's first 9 waypoints, nn: without management every false new landmark
-    stays (10 duplicates at the end); with it (the defaults) 2 are left."""
+    stays (10 duplicates at the end); with it (the defaults) 2 are left. (The standard filter,
+    where these figures were measured.)"""
     route = drive_route(BAILEY_WAYPOINTS[:9])
     lm = generate_map(route.poses[::40, :2], 9000.0, np.random.default_rng(1), corridor_m=35.0)
     high = LOW_NOISE.scaled(10.0, "high")
     sim = simulate_run(lm, route, high, np.random.default_rng(np.random.SeedSequence([7, 1])))
-    off = run_method(sim, "nn")
-    on = run_method(sim, "nn", management=LandmarkManagement())
+    off = run_method(sim, "nn", jacobians="standard")
+    on = run_method(sim, "nn", management=LandmarkManagement(), jacobians="standard")
     assert off.failure is None and on.failure is None
     assert off.duplicates == 10
     assert on.duplicates <= 2
