@@ -9,12 +9,14 @@ tasks had, and the output files. The association times are measured apart from t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import os
 import sys
 import time
+import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from slam.association.scoring import OUTCOMES
 from slam.errors import MapFileError, SlamError
 from slam.evaluation import MethodSummary, RunResult, nees_bounds
 from slam.evaluation import experiment as ex
@@ -32,6 +35,7 @@ from slam.evaluation.experiment import (
     World,
 )
 from slam.sim import NOISE_LEVELS, parse_points_csv
+from slam.sim.camera import CameraSensor, camera_from_mapping
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +72,8 @@ class PaperConfig:
     workers: int = 2  # 0: in this process, no Dask
     scheduler: str | None = None
     method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: ``--sensor``: a sensor file (``NAME`` of ``hil/configs/sensors/NAME.toml``, or a path)
+    sensor: str | None = None
 
     def experiment(self) -> ex.ExperimentConfig:
         return ex.ExperimentConfig(
@@ -117,13 +123,103 @@ def world_config(
     )
 
 
+SENSOR_DIR = Path(__file__).resolve().parent / "configs" / "sensors"
+
+
+def read_sensor(name: str) -> CameraSensor:
+    """The camera of a sensor file: ``NAME`` (``hil/configs/sensors/NAME.toml``, shipped) or a
+    path to a ``.toml`` file with a ``[camera]`` table (:class:`SlamError` naming the file)."""
+    path = Path(name) if name.endswith(".toml") else SENSOR_DIR / f"{name}.toml"
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        known = ", ".join(sorted(p.stem for p in SENSOR_DIR.glob("*.toml")))
+        raise SlamError(f"--sensor {name}: cannot read {path} (shipped: {known})") from exc
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SlamError(f"{path}: not a TOML sensor file: {exc}") from exc
+    table = data.get("camera")
+    if not isinstance(table, dict):
+        raise SlamError(f"{path}: no [camera] table")
+    return camera_from_mapping(table, str(path))
+
+
 def _world(cfg: PaperConfig) -> World:
-    return ex.build_world(
+    world = ex.build_world(
         world_config(
             cfg.map_file, cfg.waypoints_file, cfg.route_waypoints, cfg.density_per_km2,
             cfg.map_seed,
         )
     )
+    if cfg.sensor is None:
+        return world
+    cam = read_sensor(cfg.sensor)
+    return dataclasses.replace(
+        world, camera=cam,
+        description=f"{world.description}; sensor {cam.name}: {cam.max_range_m:g} m, "
+        f"{math.degrees(2 * cam.half_fov_rad):g} deg view on a head sweeping "
+        f"+-{math.degrees(cam.pan_limit_rad):g} deg at {math.degrees(cam.pan_speed_radps):g} "
+        "deg/s",
+    )
+
+
+def camera_table(results: list[RunResult]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per noise and method, the camera experiment's figures over its runs: observations,
+    false pairings, false new, discarded (totals and per observation), duplicates at the end
+    per run, mean NEES, NIS / dof, decisions, time per decision (ms), and the fraction of
+    decisions with observations that ran the method itself (no fallback)."""
+    cells: dict[tuple[str, str], list[RunResult]] = {}
+    for r in results:
+        cells.setdefault((r.noise, r.method), []).append(r)
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for (noise, method), runs in sorted(cells.items()):
+        tot = {k: sum(r.totals()[k] for r in runs) for k in OUTCOMES}
+        obs = sum(tot.values())
+        dec = sum(r.counts.get("decisions", 0) for r in runs)
+        with_obs = sum(r.counts.get("decisions_with_observations", 0) for r in runs)
+        own = sum(r.counts.get("decisions_own_method", 0) for r in runs)
+        times = np.concatenate([r.assoc_time_s[r.assoc_time_s > 0] for r in runs])
+        upd = sum(r.counts.get("update_time_us", 0) for r in runs) / 1e3
+        dof = sum(r.nis_dof for r in runs)
+        out.setdefault(noise, {})[method] = {
+            "runs": len(runs), "failed": sum(r.failure is not None for r in runs),
+            "observations": obs, "fp": tot["fp"], "false_new": tot["false_new"],
+            "discarded": tot["discarded"],
+            "fp_rate": tot["fp"] / obs if obs else math.nan,
+            "false_new_rate": tot["false_new"] / obs if obs else math.nan,
+            "duplicates_per_run": float(np.mean([r.duplicates for r in runs])),
+            "nees_mean": float(np.nanmean(np.concatenate([r.nees for r in runs]))),
+            "nis_per_dof": sum(r.nis_sum for r in runs) / dof if dof else math.nan,
+            "decisions": dec, "decisions_with_observations": with_obs,
+            "own_method_fraction": own / with_obs if with_obs else math.nan,
+            "time_per_decision_ms": 1e3 * float(times.mean()) if times.size else math.nan,
+            "update_ms_per_decision": upd / dec if dec and upd else 0.0,
+        }
+    return out
+
+
+def camera_markdown(table: dict[str, dict[str, dict[str, float]]]) -> list[str]:
+    lines = [
+        "", "## Camera sensor: per scan and windowed association", "",
+        "`NAME+window`: windows of 6 observations, stochastic cloning; `NAME+odometry`: the "
+        "same windows with odometry compensation; landmark management on for every method. "
+        "FP / false new per observation; own = decisions with observations that ran the "
+        "method itself (no fallback); time = association per decision (+ the window's "
+        "update).", "",
+        "| noise | method | obs | FP | FP rate | false new | disc | dup / run | NEES mean | "
+        "NIS / dof | decisions | own | ms / decision (+ update) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for noise, rows in table.items():
+        for method, c in rows.items():
+            lines.append(
+                f"| {noise} | {method} | {c['observations']:.0f} | {c['fp']:.0f} | "
+                f"{100 * c['fp_rate']:.2f} % | {c['false_new']:.0f} | {c['discarded']:.0f} | "
+                f"{c['duplicates_per_run']:.2f} | {c['nees_mean']:.2f} | "
+                f"{c['nis_per_dof']:.2f} | {c['decisions']:.0f} | "
+                f"{100 * c['own_method_fraction']:.1f} % | {c['time_per_decision_ms']:.2f} "
+                f"(+{c['update_ms_per_decision']:.2f}) |"
+            )
+    return lines
 
 
 def run_task_one_thread(
@@ -178,6 +274,8 @@ class PaperResult:
     wall_time_s: float
     cpu_time_s: float
     parallelism: Parallelism
+    #: the camera experiment's table (:func:`camera_table`; None without ``--sensor``)
+    camera: dict[str, dict[str, dict[str, float]]] | None = None
 
 
 Progress = Callable[[Iterable[Any], int], Iterable[Any]]
@@ -260,7 +358,8 @@ def run_paper(cfg: PaperConfig, progress: Progress = tqdm_progress) -> PaperResu
     cpu = time.process_time() - c0
     agg = ex.aggregate(cfg.experiment(), world, results)
     return PaperResult(
-        cfg, world, agg.summaries, agg.example_runs, agg.failures, wall, cpu, used
+        cfg, world, agg.summaries, agg.example_runs, agg.failures, wall, cpu, used,
+        camera_table(list(results)) if cfg.sensor is not None else None,
     )
 
 
@@ -318,6 +417,8 @@ def results_dict(res: PaperResult) -> dict[str, Any]:
         },
         "runs_cpu_time_s": sum(s.cpu_time_s_total for s in res.summaries.values()),
         "driver_cpu_time_s": res.cpu_time_s,
+        "sensor": cfg.sensor,
+        "camera": res.camera,
     }
 
 
@@ -409,6 +510,8 @@ def report_markdown(res: PaperResult) -> str:
         f"time; the measured wall time was {res.wall_time_s:.0f} s (it depends on what else "
         "ran).",
     ]
+    if res.camera is not None:
+        lines += camera_markdown(res.camera)
     if res.failures:
         lines += ["", "## Failed runs", ""] + [f"- {f}" for f in res.failures]
     lines += [

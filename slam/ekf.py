@@ -409,6 +409,28 @@ class EkfSlam:
         self.P = p
         return list(range(first, first + k))
 
+    def replace_state(self, x: np.ndarray, P: np.ndarray, appended: int = 0) -> list[int]:
+        """Take the state and covariance of an update computed outside the filter (the window's
+        update over cloned poses, :mod:`slam.runner.window`): the same slots in the same rows,
+        then ``appended`` new landmarks at the end. No linearisation record of the existing
+        slots changes (as after :meth:`update`); the new landmarks' rows of every registered
+        landmark record are the caller's to append (as after :meth:`augment`). Returns the new
+        slots."""
+        x = np.asarray(x, dtype=float)
+        n = self.x.shape[0] + 2 * int(appended)
+        if appended < 0 or x.shape != (n,) or np.shape(P) != (n, n):
+            raise ModelError(
+                f"replace_state: x ({n},) and P ({n}, {n}) expected for {appended} appended "
+                f"landmarks, got {x.shape}, {np.shape(P)}"
+            )
+        first = self.n_landmarks
+        self.revision += 1
+        self.x = x.copy()
+        self.x[2] = wrap_angle(float(self.x[2]))
+        p = np.asarray(P, dtype=float)
+        self.P = 0.5 * (p + p.T)
+        return list(range(first, first + int(appended)))
+
     # ---- removing and merging landmarks -------------------------------------------------
     def register_landmark_record(self, name: str) -> None:
         """Declare the attribute ``name``: an array whose first axis is the landmark slot

@@ -90,6 +90,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        default=CONNECT_TIMEOUT_S, metavar="S",
                        help="give up on --scheduler after S seconds "
                        f"(default {CONNECT_TIMEOUT_S:g})")
+    paper.add_argument(
+        "--sensor", metavar="NAME|FILE.toml", default=None,
+        help="a camera on a sweeping head instead of the 30 m sensor: a sensor file "
+        "(hil/configs/sensors/NAME.toml, e.g. camera); methods NAME+window / NAME+odometry "
+        "associate over windows of poses (docs/results.md, 'The camera sensor')",
+    )
     paper.add_argument("--seed", type=non_negative_int, default=0,
                        help="experiment seed (default 0)")
     paper.add_argument("-o", "--out", required=True, type=Path, metavar="DIR")
@@ -174,6 +180,7 @@ def run_paper_command(args: argparse.Namespace) -> int:
         map_seed=args.map_seed,
         workers=0 if args.scheduler else args.workers,
         scheduler=args.scheduler,
+        sensor=args.sensor,
     )
     cfg.check()
     inputs = [p for p in (args.map, args.waypoints) if p is not None]

@@ -12,6 +12,7 @@ progress and writes the report; ``hil eval run`` logs one task to MCAP.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +23,8 @@ from slam.association import associator_class
 from slam.errors import SlamError
 from slam.evaluation.runner import RunResult, run_method
 from slam.evaluation.summary import MethodSummary, summarize
+from slam.runner.management import LandmarkManagement
+from slam.runner.window import Window
 from slam.sim import (
     SimRun,
     VehicleParams,
@@ -31,6 +34,7 @@ from slam.sim import (
     simulate_run,
     visibility_stats,
 )
+from slam.sim.camera import CameraSensor
 from slam.sim.simulate import Route, drive_route
 
 #: Tim Bailey's example route (``example_webmap.mat`` / ``example_densemap.mat`` of his
@@ -73,6 +77,8 @@ class World:
     vehicle: VehicleParams
     description: str
     visibility: VisibilityStats
+    #: the camera on its sweeping head instead of Bailey's sensor (``hil eval paper --sensor``)
+    camera: CameraSensor | None = None
 
 
 @dataclass(frozen=True)
@@ -173,7 +179,8 @@ class ExperimentConfig:
         if not self.methods:
             raise ExperimentConfigError("no methods given")
         for m in self.methods:
-            associator_class(split_method(m)[0])  # a missing module: one clear line
+            # a missing module: one clear line
+            associator_class(split_method(split_window(m)[0])[0])
 
     def tasks(self) -> list[Task]:
         """Every (noise, run, method), the methods interleaved so that the slow ones do not
@@ -194,7 +201,7 @@ def simulate_task(world: World, noise: str, run_index: int, seed: int) -> tuple[
     seq = run_seed(seed, noise, run_index)
     sim = simulate_run(
         world.landmarks, world.route, noise_params(noise), np.random.default_rng(seq),
-        world.vehicle,
+        world.vehicle, camera=world.camera,
     )
     return sim, int(seq.generate_state(1)[0])
 
@@ -214,10 +221,35 @@ def run_task(
     matrices are small, and on a loaded machine BLAS threads waiting on each other made a run
     several times slower (measured here: ``known`` 4-9 s of CPU instead of 1.6-1.9 s)."""
     sim, assoc_seed = simulate_task(world, noise, run_index, seed)
-    base, ideal = split_method(method)
-    return run_method(
-        sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal
+    name, window = split_window(method)
+    base, ideal = split_method(name)
+    if world.camera is None and window is None:
+        return run_method(
+            sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal
+        )
+    # the camera experiment: landmark management for every method (per scan and windowed)
+    result = run_method(
+        sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal,
+        management=LandmarkManagement(), window=window,
     )
+    result.method = method
+    return result
+
+
+#: the window of the camera experiment's ``NAME+window`` (docs/slam.md, "Windows of poses")
+CAMERA_WINDOW = Window(observations=6)
+#: method suffixes: windows of poses with stochastic cloning / odometry compensation
+WINDOW_SUFFIXES = {"+window": CAMERA_WINDOW,
+                   "+odometry": dataclasses.replace(CAMERA_WINDOW, compensation="odometry")}
+
+
+def split_window(name: str) -> tuple[str, Window | None]:
+    """``"lsda+window"`` -> ``("lsda", CAMERA_WINDOW)``; ``"lsda+odometry"`` -> the same
+    window with odometry compensation; ``"lsda"`` -> ``("lsda", None)``."""
+    for suffix, window in WINDOW_SUFFIXES.items():
+        if name.endswith(suffix):
+            return name[: -len(suffix)], window
+    return name, None
 
 
 # ---- aggregation -----------------------------------------------------------------------

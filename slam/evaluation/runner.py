@@ -31,6 +31,8 @@ from slam.runner import (
     RunnerHooks,
     SlamRunner,
 )
+from slam.runner.window import Window
+from slam.sensor import SectorFov
 from slam.sim.simulate import SimRun
 from slam.sim.stream import sim_steps
 
@@ -67,6 +69,8 @@ class RunResult:
     assoc_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,), not reproducible
     cpu_time_s: float = 0.0  # process CPU time of the whole run, not reproducible
     counts: dict[str, int] = field(default_factory=dict)  # the runner's counts (management)
+    nis_sum: float = 0.0  # the joint NIS of every update, summed (with nis_dof: NIS / dof)
+    nis_dof: int = 0
 
     def totals(self) -> dict[str, int]:
         return {name: int(self.outcomes[:, k].sum()) for k, name in enumerate(OUTCOMES)}
@@ -119,6 +123,7 @@ def run_method(
     ideal_ekf: bool = False,
     on_scan: ScanCallback | None = None,
     management: LandmarkManagement | None = None,
+    window: Window | None = None,
 ) -> RunResult:
     """Run EKF-SLAM with association ``method`` over ``sim``. A :class:`SlamError` (e.g. a
     :class:`CovarianceError`) or a broken association contract (``ValueError`` from
@@ -132,10 +137,15 @@ def run_method(
     ``on_scan(k, ekf, scan, result)`` is called after scan ``k``'s update (for logging a run:
     it must not modify the filter); ``result.diagnostics.time_s`` is set by then.
     ``management``: landmark management (:class:`slam.runner.LandmarkManagement`; None: off).
+    ``window``: association over windows of poses (:class:`slam.runner.window.Window`; None:
+    per scan). With a camera (``sim.camera``) the field of view is its sector, in the frame of
+    each scan's sensor pose.
     """
     cpu0 = time.process_time()
     vehicle, noise = sim.vehicle, sim.noise
-    fov = SensorFov(vehicle.max_range_m, vehicle.front_half_plane)
+    fov: Any = SensorFov(vehicle.max_range_m, vehicle.front_half_plane)
+    if sim.camera is not None:
+        fov = SectorFov(sim.camera.max_range_m, sim.camera.half_fov_rad)
     motion: Any = BicycleModel(vehicle.wheelbase_m)
     observation: Any = RangeBearingModel()
     hooks = None
@@ -148,7 +158,7 @@ def run_method(
         initial_pose=sim.initial_estimate, initial_pose_cov=noise.initial_pose_cov,
         control_cov=noise.control_cov, fov=fov, filter_options={"update_form": update_form},
         full_check_every=FULL_CHECK_EVERY, require_true_ids=True, hooks=hooks,
-        management=management,
+        management=management, window=window,
         on_decision=None if on_scan is None
         else lambda d, ekf: on_scan(d.index, ekf, d.scan, d.result),
     )
@@ -176,10 +186,29 @@ def _run_result(
     outcomes = np.zeros((k_scans, len(OUTCOMES)), dtype=np.int64)
     n_pred = np.zeros(k_scans, dtype=np.int64)
     times = np.zeros(k_scans)
-    for k, d in enumerate(log.decisions):
-        est[k], covs[k] = d.pose, d.pose_cov
-        assert d.outcomes is not None  # require_true_ids
-        outcomes[k], n_pred[k], times[k] = d.outcomes, d.n_predicted, d.time_s
+    counts = dict(log.counts)
+    if runner.window is None:
+        for k, d in enumerate(log.decisions):
+            est[k], covs[k] = d.pose, d.pose_cov
+            assert d.outcomes is not None  # require_true_ids
+            outcomes[k], n_pred[k], times[k] = d.outcomes, d.n_predicted, d.time_s
+    else:  # windows: the estimate after every scan, a decision's figures at its last scan
+        done = len(runner.set_estimates)
+        for k, (pose, cov) in enumerate(runner.set_estimates):
+            est[k], covs[k] = pose, cov
+        for d in log.decisions:
+            k = d.sets[-1]
+            assert d.outcomes is not None  # require_true_ids
+            outcomes[k], n_pred[k], times[k] = d.outcomes, d.n_predicted, d.time_s
+        counts["update_time_us"] = int(round(1e6 * sum(d.update_time_s for d in log.decisions)))
+    # how often the associator ran its own method: decisions with observations and no fallback
+    counts["decisions"] = len(log.decisions)
+    counts["decisions_with_observations"] = sum(1 for d in log.decisions if d.scan.size)
+    counts["decisions_own_method"] = sum(
+        1 for d in log.decisions if d.scan.size and not d.fallbacks
+    )
+    nis_sum = float(sum(d.joint_nis for d in log.decisions))
+    nis_dof = int(sum(d.joint_dof for d in log.decisions))
     true_poses = sim.route.poses[sim.scan_steps]
     nees = np.full(k_scans, np.nan)
     nees[:done] = pose_nees(true_poses[:done], est[:done], covs[:done])
@@ -190,5 +219,5 @@ def _run_result(
         n_predicted=n_pred, final_landmarks=log.landmarks, final_landmark_covs=log.landmark_covs,
         slot_owner=owner, duplicates=log.duplicates or 0, fallbacks=log.fallbacks,
         failure=failure, scans_done=done, assoc_time_s=times, cpu_time_s=cpu_s,
-        counts=log.counts,
+        counts=counts, nis_sum=nis_sum, nis_dof=nis_dof,
     )

@@ -14,6 +14,7 @@ to ``Decision.time_s``, apart from the estimates, which depend only on the strea
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterable
@@ -40,6 +41,20 @@ from slam.models.motion import MotionModel
 from slam.models.observation import ObservationModel
 from slam.runner.management import LandmarkBook, LandmarkManagement
 from slam.runner.steps import MotionStep, ObservationSet, Step, check_control_covariance
+from slam.runner.window import (
+    Window,
+    WindowFov,
+    WindowState,
+    clone_update,
+    compensate,
+    fuse_groups,
+    group_points,
+    mounted,
+    sensor_in_frame,
+    sweep_turned,
+    view_at_oldest_clone,
+    window_full,
+)
 from slam.sensor import FieldOfView, MountedObservation, check_mount, sensor_points
 
 
@@ -123,6 +138,8 @@ class Decision:
     removed: list[tuple[int, str]] = field(default_factory=list)
     merged: list[tuple[int, int]] = field(default_factory=list)
     time_s: float = 0.0
+    #: measured time of the update of a window decision (the clones' update), else 0
+    update_time_s: float = 0.0
 
     @property
     def n_predicted(self) -> int:
@@ -224,6 +241,7 @@ class SlamRunner:
         require_true_ids: bool = False,
         on_decision: DecisionCallback | None = None,
         hooks: RunnerHooks | None = None,
+        window: Window | None = None,
     ) -> None:
         pose_cov = np.zeros((3, 3)) if initial_pose_cov is None else initial_pose_cov
         self.ekf = filter_factory(
@@ -279,6 +297,14 @@ class SlamRunner:
         self.motion_steps = 0
         self._last_ns: int | None = None if start_ns is None else int(start_ns)
         self._last_motion_ns: int | None = self._last_ns
+        #: association over windows of poses (None or a per-set window: every set alone)
+        self.window = None if window is None or window.per_set else window
+        self._wstate = WindowState("clone" if window is None else window.compensation)
+        #: (pose, observation model) of each set of the window being managed
+        self._views: list[tuple[np.ndarray, ObservationModel]] = []
+        #: the pose estimate and covariance after each observation set (after its decision
+        #: when it was decided then, else the prediction)
+        self.set_estimates: list[tuple[np.ndarray, np.ndarray]] = []
 
     # ---- the stream ----------------------------------------------------------------------
     def run(self, steps: Iterable[Step]) -> RunLog:
@@ -329,8 +355,7 @@ class SlamRunner:
     def finish(self) -> RunLog:
         """Decide what is pending, run the full covariance check and return the log."""
         if self._pending:
-            self._decide(self._pending)
-            self._pending = []
+            self._decide_pending()
         self.ekf.check_covariance()
         return self.log()
 
@@ -386,6 +411,9 @@ class SlamRunner:
             dt = (s.stamp_ns - self._last_motion_ns) / 1e9
         self._last_ns = self._last_motion_ns = s.stamp_ns
         self.hooks.before_predict(self, s)
+        if self._wstate.active:
+            _, f_pose, f_control = self.ekf.propagate(s.control, 0.0 if dt is None else dt)
+            self._wstate.predict(f_pose, f_control @ q @ f_control.T)
         self.ekf.predict(s.control, q, dt)
         self.motion_steps += 1
 
@@ -396,12 +424,50 @@ class SlamRunner:
                 f"observation set at {s.stamp_ns} ns has no noise_cov and the runner no default"
             )
         self._last_ns = s.stamp_ns
-        self._pending.append(PendingSet(self._n_sets, s, self.motion_steps))
+        pending_set = PendingSet(self._n_sets, s, self.motion_steps)
         self._n_sets += 1
-        # the decision policy: one set per decision (windows of sets come with stochastic
-        # cloning; the pending buffer is theirs)
+        if self.window is None:  # one set per decision
+            alone = self._decide([pending_set])
+            self._record_set()
+            return alone
+        decision: Decision | None = None
+        mount = s.sensor_pose if s.sensor_pose is not None else self.sensor_pose
+        if self.window.sweep and self._pending:
+            yaws = [float(self._mount(p.obs)[2]) for p in self._pending] + [float(mount[2])]
+            if sweep_turned(yaws):
+                decision = self._decide_pending()
+        self._pending.append(pending_set)
+        self._wstate.add(self.ekf, len(self._pending) - 1, mount, self.motion_steps,
+                         self._kept_size(s))
+        if window_full(
+            self.window, [p.obs.stamp_ns for p in self._pending],
+            [self._kept_size(p.obs) for p in self._pending],
+        ):
+            decision = self._decide_pending()
+        self._record_set()
+        return decision
+
+    def _record_set(self) -> None:
+        self.set_estimates.append((self.ekf.pose.copy(), self.ekf.pose_cov.copy()))
+
+    def _mount(self, obs: ObservationSet) -> np.ndarray:
+        return obs.sensor_pose if obs.sensor_pose is not None else self.sensor_pose
+
+    def _kept_size(self, obs: ObservationSet) -> int:
+        if obs.moving is None or self.include_moving:
+            return obs.size
+        return int(obs.size - sum(obs.moving))
+
+    def _decide_pending(self) -> Decision:
         pending, self._pending = self._pending, []
-        return self._decide(pending)
+        try:
+            if self.window is None or (
+                len(pending) == 1 and pending[0].motion_index == self.motion_steps
+            ):
+                return self._decide(pending)
+            return self._decide_window(pending)
+        finally:
+            self._wstate.clear()
 
     # ---- one decision --------------------------------------------------------------------
     def _gather(self, pending: list[PendingSet]) -> tuple[Scan, tuple[tuple[int, int], ...], int]:
@@ -510,6 +576,173 @@ class SlamRunner:
             ekf.check_covariance()
         return decision
 
+    def _decide_window(self, pending: list[PendingSet]) -> Decision:
+        """One decision over the window's sets (slam/runner/window.py): the associator sees
+        the window in one frame (the oldest clone's, or the current pose's with odometry
+        compensation), the same prediction, gates and new-landmark rule for every method."""
+        k = self._n_decisions
+        ekf, st, base = self.ekf, self._wstate, self.observation
+        clone = st.compensation == "clone"
+        if clone and not st.means:  # no set with observations: nothing to associate
+            clone = False
+        frame = st.means[0] if clone else ekf.pose.copy()
+        zs, rs, zraw, rraw, ids, refs, set_of = [], [], [], [], [], [], []
+        excluded, labelled = 0, True
+        sensors: list[np.ndarray] = []
+        views: list[tuple[np.ndarray, ObservationModel]] = []
+        for pos, (p, ws) in enumerate(zip(pending, st.sets, strict=True)):
+            obs = p.obs
+            r = obs.noise_cov if obs.noise_cov is not None else self.noise_cov
+            assert r is not None  # checked in _observe
+            keep = np.arange(obs.size)
+            if obs.moving is not None and not self.include_moving:
+                keep = np.flatnonzero(~np.asarray(obs.moving, dtype=bool))
+            excluded += obs.size - keep.size
+            model = mounted(base, ws.mount)
+            views.append((ws.pose, model))
+            if obs.true_ids is None:
+                labelled = labelled and keep.size == 0
+            if keep.size == 0:
+                continue
+            sensors.append(sensor_in_frame(frame, ws.pose, ws.mount))
+            rk = np.broadcast_to(r, (obs.size, 2, 2))[keep] if r.ndim == 2 else r[keep]
+            e = ws.e_from_first if clone else ws.since
+            zc, rc = compensate(base, model, ws.pose, frame, obs.z[keep], rk, e, clone)
+            zs.append(zc)
+            rs.append(rc)
+            zraw.append(obs.z[keep])
+            rraw.append(rk)
+            set_of += [pos] * keep.size
+            refs += [(pos, int(i)) for i in keep]
+            if obs.true_ids is not None:
+                ids += [obs.true_ids[i] for i in keep]
+        models_by_set = [mounted(base, ws.mount) for ws in st.sets]
+        m = len(refs)
+        z_c = np.concatenate(zs) if zs else np.zeros((0, 2))
+        r_c = np.concatenate(rs) if rs else np.zeros((0, 2, 2))
+        z_raw = np.concatenate(zraw) if zraw else np.zeros((0, 2))
+        r_raw = np.concatenate(rraw) if rraw else np.zeros((0, 2, 2))
+        gate = chi2_gate(2, self.window.same_point_p if self.window else 0.99)
+        groups = group_points(base, z_c, r_c, set_of, gate)
+        z_g, r_g = fuse_groups(base, z_c, r_c, groups)
+        map_slots = None
+        if self.management is not None and not bool(np.all(self.book.confirmed)):
+            map_slots = self.book.confirmed_slots()
+        raw_ids = tuple(ids) if labelled else None
+        group_ids = None if raw_ids is None else tuple(raw_ids[g[0]] for g in groups)
+        last = pending[-1].obs
+        scan = Scan(z_g, r_g if groups else np.eye(2), group_ids, last.stamp_ns, map_slots)
+        view = view_at_oldest_clone(ekf, st, base) if clone else ekf
+        settings: Any = getattr(self.associator, "settings", None)
+        swap = settings is not None and getattr(settings, "fov", None) is not None and m > 0
+        if swap:
+            self.associator.settings = dataclasses.replace(  # type: ignore[attr-defined]
+                settings, fov=WindowFov(settings.fov, sensors)
+            )
+        ekf.observation = base
+        try:
+            t0 = time.perf_counter()
+            try:
+                result = self.associator.associate(view, scan)
+            except Exception as exc:  # an associator is a plug-in: its bug ends this run only
+                raise AssociatorCrash(
+                    f"{self.associator.name}.associate raised {type(exc).__name__}: {exc}"
+                ) from exc
+            elapsed = time.perf_counter() - t0
+            result.diagnostics.time_s = float(elapsed)
+            result.check(scan.size)
+            if self.require_true_ids and scan.true_ids is None:
+                raise SlamError(f"decision {k} has no true ids: it cannot be scored")
+            final, tentative_pairs, elapsed_tentative = self._match_tentative(scan, result, view)
+            elapsed += elapsed_tentative
+        finally:
+            if swap:
+                self.associator.settings = settings  # type: ignore[attr-defined]
+        # a group's decision for each of its observations
+        pairs = sorted((i, j) for g, j in final.pairs for i in groups[g])
+        heads = [groups[g][0] for g in final.new]
+        followers = {i: groups[g][0] for g in final.new for i in groups[g][1:]}
+        discarded = sorted(i for g in final.discarded for i in groups[g])
+        applied = AssociationResult(
+            pairs=pairs, new=heads, discarded=discarded + sorted(followers),
+            diagnostics=final.diagnostics,
+        )
+        outcomes = None
+        if raw_ids is not None:
+            outcomes = self.scorer.score(raw_ids, applied)
+            outcomes[3] -= sum(1 for i in followers if raw_ids[i] >= 0)  # scored below
+            self._any_labels = True
+        count_fallbacks(result.diagnostics.fallbacks, self.fallbacks)
+        paired = [j for _, j in final.pairs]
+        ekf.last_update = None
+        try:
+            t1 = time.perf_counter()
+            if clone:
+                cu = clone_update(
+                    ekf, st, base, models_by_set, z_raw, r_raw, set_of, pairs, heads, followers
+                )
+                new_slots, joint_nis, pair_nis = cu.new_slots, cu.joint_nis, cu.pair_nis
+            else:
+                new_slots = apply_association(ekf, scan, final)
+                pair_nis, joint_nis = np.zeros(0), 0.0
+                if ekf.last_update is not None:
+                    pair_nis, joint_nis = ekf.last_update.pair_nis(), ekf.last_update.nis
+            update_s = time.perf_counter() - t1
+        finally:
+            ekf.observation = self.observation
+        if not self.record_nis:
+            pair_nis, joint_nis = np.zeros(0), 0.0
+        head_slot = dict(zip(heads, new_slots, strict=True))
+        if raw_ids is not None:
+            self.scorer.commit_new(raw_ids, applied)
+            assert outcomes is not None
+            for i, h in followers.items():  # an update of the window's own new landmark
+                if raw_ids[i] >= 0 and raw_ids[h] >= 0:
+                    outcomes[0 if raw_ids[i] == raw_ids[h] else 1] += 1
+        else:
+            self.scorer.commit_owners([-1] * len(heads))
+        confirmed_at_once = self.management is None or self.management.confirm_hits == 1
+        new_ids = self.book.add(len(new_slots), k, confirmed_at_once).tolist()
+        on_applied = getattr(self.associator, "on_applied", None)
+        if on_applied is not None:
+            on_applied(scan, result, self._slots_of_new(result, final, new_slots))
+        self.counts["observations"] += m
+        self.counts["excluded_moving"] += excluded
+        self.counts["window_followers"] = self.counts.get("window_followers", 0) + len(followers)
+        self.counts["window_points"] = self.counts.get("window_points", 0) + len(groups)
+        if not confirmed_at_once:
+            self.counts["tentative_created"] += len(new_slots)
+        ids_of = self.book.ids
+        pairs_out = [(i, int(ids_of[j])) for i, j in final.pairs]
+        pairs_out += [(i, int(ids_of[head_slot[h]])) for i, h in sorted(followers.items())]
+        decision = Decision(
+            index=k, stamp_ns=last.stamp_ns, sets=tuple(p.index for p in pending),
+            motion_index=pending[0].motion_index, scan=scan, result=result,
+            obs_refs=tuple(refs), pairs=sorted(pairs_out), new=list(heads), new_ids=new_ids,
+            discarded=discarded, excluded_moving=excluded, pose=ekf.pose.copy(),
+            pose_cov=ekf.pose_cov.copy(), pair_nis=pair_nis, joint_nis=joint_nis,
+            joint_dof=2 * len(final.pairs), true_pose=last.true_pose, outcomes=outcomes,
+            tentative_pairs=tentative_pairs, time_s=float(elapsed),
+            update_time_s=float(update_s),
+        )
+        if self.management is not None:
+            self._views = views
+            try:
+                followed = [head_slot[h] for h in followers.values()]
+                self._manage(decision, np.array(sorted(set(paired + followed)), dtype=np.intp))
+            finally:
+                self._views = []
+            decision.pose = ekf.pose.copy()
+            decision.pose_cov = ekf.pose_cov.copy()
+        self._n_decisions = k + 1
+        if self.keep_decisions:
+            self.decisions.append(decision)
+        if self.on_decision is not None:
+            self.on_decision(decision, ekf)
+        if self._n_decisions % self.full_check_every == 0:
+            ekf.check_covariance()
+        return decision
+
     @staticmethod
     def _slots_of_new(
         result: AssociationResult, final: AssociationResult, new_slots: list[int]
@@ -521,7 +754,7 @@ class SlamRunner:
 
     # ---- landmark management -------------------------------------------------------------
     def _match_tentative(
-        self, scan: Scan, result: AssociationResult
+        self, scan: Scan, result: AssociationResult, ekf: EkfSlam | None = None
     ) -> tuple[AssociationResult, int, float]:
         """The associator's new observations associated again, by the same associator, against
         the tentative landmarks only (``Scan.map_slots`` = the tentative slots): paired ones
@@ -541,7 +774,7 @@ class SlamRunner:
         )
         t0 = time.perf_counter()
         try:
-            again = self.associator.associate(self.ekf, sub)
+            again = self.associator.associate(self.ekf if ekf is None else ekf, sub)
         except Exception as exc:
             raise AssociatorCrash(
                 f"{self.associator.name}.associate raised {type(exc).__name__}: {exc}"
@@ -573,8 +806,19 @@ class SlamRunner:
         sensor; all False without a field of view."""
         if self.fov is None or slots.size == 0:
             return np.zeros(slots.size, dtype=bool)
+        if self._views:  # a window: inside the view of any of its sets
+            mask = np.zeros(slots.size, dtype=bool)
+            for pose, model in self._views:
+                mask |= self._view_mask_at(slots, sigmas, pose, model)
+            return mask
+        return self._view_mask_at(slots, sigmas, self.ekf.pose, self.ekf.observation)
+
+    def _view_mask_at(
+        self, slots: np.ndarray, sigmas: float, pose: np.ndarray, model: ObservationModel
+    ) -> np.ndarray:
+        assert self.fov is not None
         ekf = self.ekf
-        pose, p = ekf.pose, ekf.P
+        p = ekf.P
         rows = ekf.landmark_rows(slots)
         lms = ekf.x[np.stack((rows, rows + 1), axis=1)]
         c, s = math.cos(pose[2]), math.sin(pose[2])
@@ -584,7 +828,7 @@ class SlamRunner:
         pos_var = float(np.linalg.eigvalsh(p[:2, :2])[-1])
         rho2 = np.einsum("ij,ij->i", pts, pts)
         margin = -sigmas * np.sqrt(np.maximum(pos_var + rho2 * p[2, 2] + lm_trace, 0.0))
-        return np.asarray(self.fov.contains(sensor_points(ekf.observation, pts), margin))
+        return np.asarray(self.fov.contains(sensor_points(model, pts), margin))
 
     def _manage(self, decision: Decision, paired_slots: np.ndarray) -> None:
         mgmt = self.management

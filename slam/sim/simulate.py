@@ -17,6 +17,7 @@ from slam.association.base import Scan
 from slam.errors import ModelError
 from slam.geometry import wrap_angle
 from slam.models.motion import BicycleModel
+from slam.sim.camera import CameraSensor
 from slam.sim.params import NoiseParams, VehicleParams
 
 #: a route that has not reached its last waypoint after this many control steps is an error
@@ -122,6 +123,9 @@ class SimRun:
     initial_estimate: np.ndarray
     vehicle: VehicleParams
     noise: NoiseParams
+    #: the camera on its pan head (None: Bailey's sensor) and each scan's sensor pose (K, 3)
+    camera: CameraSensor | None = None
+    sensor_poses: np.ndarray | None = None
 
     def true_pose_at_scan(self, k: int) -> np.ndarray:
         return self.route.poses[int(self.scan_steps[k])]
@@ -138,10 +142,14 @@ def simulate_run(
     noise: NoiseParams,
     rng: np.random.Generator,
     vehicle: VehicleParams | None = None,
+    camera: CameraSensor | None = None,
 ) -> SimRun:
     """Draw one run's noise: initial pose error, control noise, observation noise.
 
     Observations are ordered by increasing bearing (a scanning sensor), not by landmark id.
+    ``camera``: the camera on its sweeping head instead of Bailey's sensor (range and bearing
+    from the camera; each scan's sensor pose in ``SimRun.sensor_poses``); the same noise
+    draws in the same order.
     """
     vehicle = VehicleParams() if vehicle is None else vehicle
     lms = np.asarray(landmarks, dtype=float).reshape(-1, 2)
@@ -154,12 +162,22 @@ def simulate_run(
     l_r = np.linalg.cholesky(noise.sensor_cov)
     steps = scan_steps(route, vehicle)
     scans = []
+    mounts = []
     for t in steps:
         pose = route.poses[t]
-        ids = visible_landmarks(pose, lms, vehicle)
-        d = lms[ids] - pose[:2]
+        if camera is None:
+            ids = visible_landmarks(pose, lms, vehicle)
+            sensor = pose
+        else:
+            mount = camera.mount_at(t * vehicle.control_dt_s)
+            mounts.append(mount)
+            ids = camera.visible(pose, lms, mount)
+            c, s_ = math.cos(pose[2]), math.sin(pose[2])
+            sensor = np.array([pose[0] + c * mount[0] - s_ * mount[1],
+                               pose[1] + s_ * mount[0] + c * mount[1], pose[2] + mount[2]])
+        d = lms[ids] - sensor[:2]
         z = np.column_stack(
-            (np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2]))
+            (np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - sensor[2]))
         )
         z = z + sensor_rng.standard_normal(z.shape) @ l_r.T
         z[:, 1] = wrap_angle(z[:, 1])
@@ -181,6 +199,8 @@ def simulate_run(
         initial_estimate=initial,
         vehicle=vehicle,
         noise=noise,
+        camera=camera,
+        sensor_poses=None if camera is None else np.asarray(mounts).reshape(-1, 3),
     )
 
 

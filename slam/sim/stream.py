@@ -28,6 +28,7 @@ def sim_steps(sim: SimRun) -> Iterator[Step]:
         yield ObservationSet(
             scan.stamp_ns, scan.z, scan.noise_cov, true_ids=scan.true_ids,
             true_pose=sim.route.poses[end],
+            sensor_pose=None if sim.sensor_poses is None else sim.sensor_poses[k],
         )
     for t in range(done, sim.controls.shape[0]):
         yield MotionStep(control_stamp_ns(t + 1, dt), sim.controls[t], dt_s=dt)
