@@ -216,11 +216,15 @@ class LsdaAssociator(VerifiedPipeline):
         n_cuts: int = 3,
         iterations: int = 2,
         new_penalty: float = DEFAULT_NEW_PENALTY,
+        single_pair: bool = False,
         **options: Unpack[PipelineOptions],
     ) -> None:
         super().__init__(**options)
         if n_cuts < 1 or iterations < 1 or self.refits < 1:
             raise SlamError("n_cuts, iterations and refits must be >= 1")
+        #: verify a seed of one pairing with a translation-only fit instead of rejecting it
+        #: (a sparse sensor's window with one mapped landmark; docs/slam_association.md)
+        self.single_pair = bool(single_pair)
         self.n_cuts = n_cuts
         self.iterations = iterations
         self.new_penalty = new_penalty
@@ -266,6 +270,7 @@ class LsdaAssociator(VerifiedPipeline):
                             frame, seed_pairs, cache, refits=self.refits,
                             heading_sigmas=self.heading_sigmas,
                             source=f"iteration {iteration + 1}, cut {cut + 1}",
+                            single_pair=self.single_pair,
                         )
                     hyp = verified[seed_key]
                     if hyp is None:

@@ -49,10 +49,16 @@ class RigidFit:
 
 
 def rigid_fit(
-    frame: ScanFrame, pairs: Sequence[Pair], cache: ScanCache | None = None
+    frame: ScanFrame,
+    pairs: Sequence[Pair],
+    cache: ScanCache | None = None,
+    single_pair: bool = False,
 ) -> RigidFit | None:
     """Kabsch/Umeyama in 2-D (rotation and translation, no scale), weighted, of q onto p; None
-    if fewer than 2 pairs or the points are degenerate. Memoised in ``cache.fits`` if given."""
+    if fewer than 2 pairs or the points are degenerate. Memoised in ``cache.fits`` if given.
+    ``single_pair``: one pair gives a translation-only fit (:func:`translation_fit`)."""
+    if len(pairs) == 1 and single_pair:
+        return translation_fit(frame, pairs[0])
     if len(pairs) < 2:
         return None
     if cache is None:
@@ -63,6 +69,16 @@ def rigid_fit(
     fit = _rigid_fit(frame, pairs)
     cache.fits[key] = fit
     return fit
+
+
+def translation_fit(frame: ScanFrame, pair: Pair) -> RigidFit:
+    """One pairing: no rotation is observable from one point, so the fit is the translation
+    ``p_i - q_j`` with the pair's residual variance, and its rotation uncertainty the prior
+    heading variance (so that the corrected frame keeps it)."""
+    i, j = pair
+    var = 0.5 * float(frame.p_trace[i] + frame.lm_trace[j])
+    return RigidFit(0.0, frame.p[i] - frame.q[j], frame.q[j].copy(), var,
+                    float(frame.ekf.P[2, 2]))
 
 
 def _rigid_fit(frame: ScanFrame, pairs: Sequence[Pair]) -> RigidFit | None:

@@ -216,6 +216,7 @@ def verify(
     heading_sigmas: float = 4.0,
     source: str = "",
     n_consensus: int = 3,
+    single_pair: bool = False,
 ) -> Hypothesis | None:
     """Steps 4 to 6 from a seed pairing: fit, heading check, reassign and refit ``refits``
     times, joint compatibility at the corrected pose with drop-worst. None if rejected.
@@ -229,7 +230,9 @@ def verify(
         if key in cache.subsets:
             hyp = cache.subsets[key]
         else:
-            hyp = _verify_subset(frame, subset, cache, refits, heading_sigmas, source)
+            hyp = _verify_subset(
+                frame, subset, cache, refits, heading_sigmas, source, single_pair
+            )
             cache.subsets[key] = hyp
         if hyp is not None:
             return hyp  # the next subsets are smaller and less supported
@@ -243,8 +246,9 @@ def _verify_subset(
     refits: int,
     heading_sigmas: float,
     source: str,
+    single_pair: bool = False,
 ) -> Hypothesis | None:
-    fit = rigid_fit(frame, seed_pairs, cache)
+    fit = rigid_fit(frame, seed_pairs, cache, single_pair)
     if fit is None or not heading_ok(frame, fit, heading_sigmas):
         return None
     pairs = list(seed_pairs)
@@ -260,7 +264,7 @@ def _verify_subset(
         else:
             cost = corrected_costs(frame, fit, pose_star, cols)
         new_pairs = reassign(frame, cost)
-        new_fit = rigid_fit(frame, new_pairs, cache)
+        new_fit = rigid_fit(frame, new_pairs, cache, single_pair)
         if new_fit is None or not heading_ok(frame, new_fit, heading_sigmas):
             return None
         converged = new_pairs == pairs

@@ -227,7 +227,10 @@ def run_task(
         return run_method(
             sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal
         )
-    # the camera experiment: landmark management for every method (per scan and windowed)
+    # the camera experiment: landmark management for every method (per scan and windowed),
+    # and LSDA verifies a seed of one pairing (a sparse view often holds one mapped landmark)
+    if base == "lsda":
+        options = {"single_pair": True, **(options or {})}
     result = run_method(
         sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal,
         management=LandmarkManagement(), window=window,
@@ -237,7 +240,7 @@ def run_task(
 
 
 #: the window of the camera experiment's ``NAME+window`` (docs/slam.md, "Windows of poses")
-CAMERA_WINDOW = Window(observations=6)
+CAMERA_WINDOW = Window(points=4)
 #: method suffixes: windows of poses with stochastic cloning / odometry compensation
 WINDOW_SUFFIXES = {"+window": CAMERA_WINDOW,
                    "+odometry": dataclasses.replace(CAMERA_WINDOW, compensation="odometry")}

@@ -203,9 +203,12 @@ def _run_result(
         counts["update_time_us"] = int(round(1e6 * sum(d.update_time_s for d in log.decisions)))
     # how often the associator ran its own method: decisions with observations and no fallback
     counts["decisions"] = len(log.decisions)
-    counts["decisions_with_observations"] = sum(1 for d in log.decisions if d.scan.size)
+    # ... among the decisions with something to decide (an individually compatible pair)
+    counts["decisions_with_observations"] = sum(
+        1 for d in log.decisions if d.result.diagnostics.n_candidates
+    )
     counts["decisions_own_method"] = sum(
-        1 for d in log.decisions if d.scan.size and not d.fallbacks
+        1 for d in log.decisions if d.result.diagnostics.n_candidates and not d.fallbacks
     )
     nis_sum = float(sum(d.joint_nis for d in log.decisions))
     nis_dof = int(sum(d.joint_dof for d in log.decisions))

@@ -439,13 +439,42 @@ class SlamRunner:
         self._pending.append(pending_set)
         self._wstate.add(self.ekf, len(self._pending) - 1, mount, self.motion_steps,
                          self._kept_size(s))
-        if window_full(
-            self.window, [p.obs.stamp_ns for p in self._pending],
-            [self._kept_size(p.obs) for p in self._pending],
-        ):
+        sizes = [self._kept_size(p.obs) for p in self._pending]
+        points = None
+        if self.window.points is not None and sum(sizes) >= self.window.points:
+            points = len(self._window_groups(self._pending))
+        if window_full(self.window, [p.obs.stamp_ns for p in self._pending], sizes, points):
             decision = self._decide_pending()
         self._record_set()
         return decision
+
+    def _window_groups(self, pending: list[PendingSet]) -> list[list[int]]:
+        """The distinct points of the pending sets (as the decision will group them)."""
+        st, base = self._wstate, self.observation
+        clone = st.compensation == "clone" and bool(st.means)
+        frame = st.means[0] if clone else self.ekf.pose.copy()
+        zs, rs, set_of = [], [], []
+        for pos, (p, ws) in enumerate(zip(pending, st.sets, strict=True)):
+            obs = p.obs
+            keep = np.arange(obs.size)
+            if obs.moving is not None and not self.include_moving:
+                keep = np.flatnonzero(~np.asarray(obs.moving, dtype=bool))
+            if keep.size == 0:
+                continue
+            r = obs.noise_cov if obs.noise_cov is not None else self.noise_cov
+            assert r is not None
+            rk = np.broadcast_to(r, (obs.size, 2, 2))[keep] if r.ndim == 2 else r[keep]
+            e = ws.e_from_first if clone else ws.since
+            zc, rc = compensate(base, mounted(base, ws.mount), ws.pose, frame, obs.z[keep], rk,
+                                e, clone)
+            zs.append(zc)
+            rs.append(rc)
+            set_of += [pos] * keep.size
+        if not zs:
+            return []
+        assert self.window is not None
+        return group_points(base, np.concatenate(zs), np.concatenate(rs), set_of,
+                            chi2_gate(2, self.window.same_point_p))
 
     def _record_set(self) -> None:
         self.set_estimates.append((self.ekf.pose.copy(), self.ekf.pose_cov.copy()))
@@ -721,8 +750,8 @@ class SlamRunner:
             obs_refs=tuple(refs), pairs=sorted(pairs_out), new=list(heads), new_ids=new_ids,
             discarded=discarded, excluded_moving=excluded, pose=ekf.pose.copy(),
             pose_cov=ekf.pose_cov.copy(), pair_nis=pair_nis, joint_nis=joint_nis,
-            joint_dof=2 * len(final.pairs), true_pose=last.true_pose, outcomes=outcomes,
-            tentative_pairs=tentative_pairs, time_s=float(elapsed),
+            joint_dof=2 * (len(pairs) if clone else len(final.pairs)), true_pose=last.true_pose,
+            outcomes=outcomes, tentative_pairs=tentative_pairs, time_s=float(elapsed),
             update_time_s=float(update_s),
         )
         if self.management is not None:

@@ -63,6 +63,8 @@ class Window:
 
     A window is decided as soon as one of the given rules holds (None / False: not used):
     ``observations``: its sets hold at least this many observations (moving ones not counted);
+    ``points``: they are at least this many distinct points (:func:`group_points`: a landmark
+    seen from several poses of the window is one point);
     ``seconds``: its first and last set are at least this far apart; ``sweep``: the sensor's
     yaw on the robot (``ObservationSet.sensor_pose``) turned back (the set that turned starts
     the next window); ``max_sets``: it holds this many sets (always on). No rule given: every
@@ -73,6 +75,7 @@ class Window:
     """
 
     observations: int | None = None
+    points: int | None = None
     seconds: float | None = None
     sweep: bool = False
     max_sets: int = 50
@@ -80,8 +83,10 @@ class Window:
     same_point_p: float = 0.99
 
     def __post_init__(self) -> None:
-        if self.observations is not None and self.observations < 1:
-            raise WindowSettingsError(f"observations must be >= 1, got {self.observations}")
+        for what in ("observations", "points"):
+            v = getattr(self, what)
+            if v is not None and v < 1:
+                raise WindowSettingsError(f"{what} must be >= 1, got {v}")
         if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0):
             raise WindowSettingsError(f"seconds must be finite and > 0, got {self.seconds}")
         if self.max_sets < 1:
@@ -97,7 +102,8 @@ class Window:
     def per_set(self) -> bool:
         """True when every set is decided alone."""
         return (
-            self.observations is None and self.seconds is None and not self.sweep
+            self.observations is None and self.points is None and self.seconds is None
+            and not self.sweep
         ) or self.max_sets == 1
 
 
@@ -184,14 +190,19 @@ def sweep_turned(yaws: list[float]) -> bool:
     return a * b < 0.0
 
 
-def window_full(window: Window, stamps_ns: list[int], sizes: list[int]) -> bool:
-    """True when the pending sets (oldest first) are to be decided now."""
+def window_full(
+    window: Window, stamps_ns: list[int], sizes: list[int], points: int | None = None
+) -> bool:
+    """True when the pending sets (oldest first) are to be decided now; ``points``: their
+    distinct points (needed by the ``points`` rule)."""
     n = len(stamps_ns)
     if n == 0:
         return False
     if window.per_set or n >= window.max_sets:
         return True
     if window.observations is not None and sum(sizes) >= window.observations:
+        return True
+    if window.points is not None and points is not None and points >= window.points:
         return True
     return window.seconds is not None and (stamps_ns[-1] - stamps_ns[0]) >= window.seconds * 1e9
 
