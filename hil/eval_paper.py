@@ -177,13 +177,15 @@ def camera_table(results: list[RunResult]) -> dict[str, dict[str, dict[str, floa
         dec = sum(r.counts.get("decisions", 0) for r in runs)
         with_obs = sum(r.counts.get("decisions_with_observations", 0) for r in runs)
         own = sum(r.counts.get("decisions_own_method", 0) for r in runs)
-        times = np.concatenate([r.assoc_time_s[r.assoc_time_s > 0] for r in runs])
+        # time per decision that had observations (a decision's figures are at its last scan)
+        times = np.concatenate([r.assoc_time_s[r.outcomes.sum(axis=1) > 0] for r in runs])
         upd = sum(r.counts.get("update_time_us", 0) for r in runs) / 1e3
         dof = sum(r.nis_dof for r in runs)
         out.setdefault(noise, {})[method] = {
             "runs": len(runs), "failed": sum(r.failure is not None for r in runs),
             "observations": obs, "fp": tot["fp"], "false_new": tot["false_new"],
             "discarded": tot["discarded"],
+            "grouped_wrong": sum(r.counts.get("window_grouped_wrong", 0) for r in runs),
             "fp_rate": tot["fp"] / obs if obs else math.nan,
             "false_new_rate": tot["false_new"] / obs if obs else math.nan,
             "duplicates_per_run": float(np.mean([r.duplicates for r in runs])),
@@ -197,26 +199,33 @@ def camera_table(results: list[RunResult]) -> dict[str, dict[str, dict[str, floa
     return out
 
 
+def _pct(v: float) -> str:
+    return "-" if math.isnan(v) else f"{100 * v:.1f} %"
+
+
 def camera_markdown(table: dict[str, dict[str, dict[str, float]]]) -> list[str]:
     lines = [
         "", "## Camera sensor: per scan and windowed association", "",
-        "`NAME+window`: windows of 6 observations, stochastic cloning; `NAME+odometry`: the "
-        "same windows with odometry compensation; landmark management on for every method. "
-        "FP / false new per observation; own = decisions with observations that ran the "
-        "method itself (no fallback); time = association per decision (+ the window's "
-        "update).", "",
-        "| noise | method | obs | FP | FP rate | false new | disc | dup / run | NEES mean | "
-        "NIS / dof | decisions | own | ms / decision (+ update) |",
+        f"`NAME+window`: windows of {ex.CAMERA_WINDOW.points} distinct points, stochastic "
+        "cloning; `NAME+odometry`: the same windows with odometry compensation; landmark "
+        "management on for every method. FP / false new per observation; own = decisions "
+        "with an individually compatible pair that ran the method itself (no fallback); "
+        "time = association per decision with observations (+ the window's update, per "
+        "decision); grouped wrong: observations a window grouped with another landmark's "
+        "(counted in FP).", "",
+        "| noise | method | obs | FP (grouped wrong) | FP rate | false new | disc | dup / run | "
+        "NEES mean | NIS / dof | decisions | own | ms / decision (+ update) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for noise, rows in table.items():
         for method, c in rows.items():
             lines.append(
-                f"| {noise} | {method} | {c['observations']:.0f} | {c['fp']:.0f} | "
+                f"| {noise} | {method} | {c['observations']:.0f} | {c['fp']:.0f} "
+                f"({c['grouped_wrong']:.0f}) | "
                 f"{100 * c['fp_rate']:.2f} % | {c['false_new']:.0f} | {c['discarded']:.0f} | "
                 f"{c['duplicates_per_run']:.2f} | {c['nees_mean']:.2f} | "
                 f"{c['nis_per_dof']:.2f} | {c['decisions']:.0f} | "
-                f"{100 * c['own_method_fraction']:.1f} % | {c['time_per_decision_ms']:.2f} "
+                f"{_pct(c['own_method_fraction'])} | {c['time_per_decision_ms']:.2f} "
                 f"(+{c['update_ms_per_decision']:.2f}) |"
             )
     return lines

@@ -728,6 +728,13 @@ class SlamRunner:
             for i, h in followers.items():  # an update of the window's own new landmark
                 if raw_ids[i] >= 0 and raw_ids[h] >= 0:
                     outcomes[0 if raw_ids[i] == raw_ids[h] else 1] += 1
+            # scoring only: observations grouped with another landmark's (their pairings
+            # were decided for the point they were grouped into)
+            wrong = sum(
+                1 for g in groups for i in g[1:]
+                if raw_ids[i] >= 0 and raw_ids[g[0]] >= 0 and raw_ids[i] != raw_ids[g[0]]
+            )
+            self.counts["window_grouped_wrong"] = self.counts.get("window_grouped_wrong", 0) + wrong
         else:
             self.scorer.commit_owners([-1] * len(heads))
         confirmed_at_once = self.management is None or self.management.confirm_hits == 1

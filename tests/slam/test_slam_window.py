@@ -287,3 +287,21 @@ def test_runner_window_with_odometry_increments() -> None:
     assert len(log.decisions) == 4 and log.landmarks.shape == (2, 2)
     assert sum(d.outcomes[0] for d in log.decisions if d.outcomes is not None) == 6
     np.testing.assert_allclose(log.landmarks, lms, atol=1e-6)
+
+
+def test_lsda_single_pair_verifies_a_window_with_one_mapped_landmark() -> None:
+    """Three points, one of them a mapped landmark: without ``single_pair`` no hypothesis can
+    be fitted (one pair shows no rotation) and LSDA falls back to JCBB; with it LSDA pairs
+    the landmark itself and declares the others new."""
+    from slam.association import make_associator
+    from slam.association.base import Scan
+
+    ekf = EkfSlam(np.zeros(3), np.diag([0.04, 0.04, 1e-3]), OdometryIncrementModel(), RB)
+    ekf.augment(np.array([[5.0, 0.2]]), R)
+    pts = np.array([[5.0 * math.cos(0.2), 5.0 * math.sin(0.2)], [3.0, -4.0], [6.0, 3.5]])
+    z = np.column_stack((np.hypot(pts[:, 0], pts[:, 1]), np.arctan2(pts[:, 1], pts[:, 0])))
+    scan = Scan(z + [0.05, 0.002], R)
+    for single, fallback in ((False, ["lsda.no_verified_hypothesis"]), (True, [])):
+        res = make_associator("lsda", fov=None, single_pair=single).associate(ekf, scan)
+        assert [f.key for f in res.diagnostics.fallbacks] == fallback
+        assert res.pairs == [(0, 0)] and res.new == [1, 2]
