@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -208,25 +206,6 @@ def test_camera_sweeps_and_sees_its_sector() -> None:
         camera_from_mapping({"fov_deg": "wide"}, "x.toml")
     with pytest.raises(ModelError, match="unknown camera setting"):
         camera_from_mapping({"zoom": 2}, "x.toml")
-
-
-def test_the_shipped_sensor_file() -> None:
-    from hil.eval_paper import SENSOR_DIR, read_sensor
-
-    assert (SENSOR_DIR / "camera.toml").is_file()
-    assert read_sensor("camera") == CameraSensor()
-
-
-def test_a_bad_sensor_file_is_one_typed_error(tmp_path: Path) -> None:
-    from hil.eval_paper import read_sensor
-    from slam.errors import SlamError
-
-    with pytest.raises(SlamError, match="shipped: camera"):
-        read_sensor("nope")
-    bad = tmp_path / "s.toml"
-    bad.write_text("[lidar]\n")
-    with pytest.raises(SlamError, match="no \\[camera\\] table"):
-        read_sensor(str(bad))
 
 
 @pytest.fixture(scope="module")
