@@ -36,6 +36,7 @@ from slam.evaluation.experiment import (
 )
 from slam.sim import NOISE_LEVELS, parse_points_csv
 from slam.sim.camera import CameraSensor, camera_from_mapping
+from slam.sim.simulate import visibility_stats
 
 log = logging.getLogger(__name__)
 
@@ -155,6 +156,7 @@ def _world(cfg: PaperConfig) -> World:
     cam = read_sensor(cfg.sensor)
     return dataclasses.replace(
         world, camera=cam,
+        visibility=visibility_stats(world.landmarks, world.route, world.vehicle, cam),
         description=f"{world.description}; sensor {cam.name}: {cam.max_range_m:g} m, "
         f"{math.degrees(2 * cam.half_fov_rad):g} deg view on a head sweeping "
         f"+-{math.degrees(cam.pan_limit_rad):g} deg at {math.degrees(cam.pan_speed_radps):g} "

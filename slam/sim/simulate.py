@@ -229,11 +229,20 @@ class VisibilityStats:
 
 
 def visibility_stats(
-    landmarks: np.ndarray, route: Route, vehicle: VehicleParams | None = None
+    landmarks: np.ndarray,
+    route: Route,
+    vehicle: VehicleParams | None = None,
+    camera: CameraSensor | None = None,
 ) -> VisibilityStats:
+    """Landmarks visible per scan (by ``camera`` on its sweeping head when given)."""
     vehicle = VehicleParams() if vehicle is None else vehicle
     lms = np.asarray(landmarks, dtype=float).reshape(-1, 2)
-    counts = [
-        visible_landmarks(route.poses[t], lms, vehicle).size for t in scan_steps(route, vehicle)
-    ]
+    steps = scan_steps(route, vehicle)
+    if camera is None:
+        counts = [visible_landmarks(route.poses[t], lms, vehicle).size for t in steps]
+    else:
+        counts = [
+            camera.visible(route.poses[t], lms, camera.mount_at(t * vehicle.control_dt_s)).size
+            for t in steps
+        ]
     return VisibilityStats(counts=np.asarray(counts, dtype=int))
