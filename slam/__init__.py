@@ -39,6 +39,7 @@ _EXPORTS: dict[str, str] = {
     "LandmarkManagement": "slam.runner",
     "Decision": "slam.runner",
     "RunLog": "slam.runner",
+    "Window": "slam.runner",
     # the scorer
     "score_run": "slam.evaluation.scoring",
     "RunScore": "slam.evaluation.scoring",
@@ -81,6 +82,7 @@ if TYPE_CHECKING:
         ObservationSet,
         RunLog,
         SlamRunner,
+        Window,
     )
     from slam.sensor import MountedObservation, SectorFov
 
@@ -112,6 +114,7 @@ __all__ = [
     "Trajectory",
     "UnicycleModel",
     "UpdateInnovation",
+    "Window",
     "apply_association",
     "ate",
     "available_associators",

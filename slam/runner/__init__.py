@@ -4,7 +4,8 @@
 :class:`ObservationSet` in time order (``run(steps)``, ``step(s)``, or ``predict(...)`` /
 ``observe(...)`` with per-call overrides) and records a :class:`Decision` per observation set;
 :class:`LandmarkManagement` keeps new landmarks tentative, removes the ones repeatedly not
-seen and merges duplicates.
+seen and merges duplicates; :class:`Window` decides windows of poses together (stochastic
+cloning or odometry compensation).
 """
 
 from slam.runner.management import LandmarkBook, LandmarkManagement, ManagementSettingsError
@@ -19,6 +20,7 @@ from slam.runner.runner import (
     SlamRunner,
 )
 from slam.runner.steps import MotionStep, ObservationSet, Step
+from slam.runner.window import Window, WindowSettingsError
 
 __all__ = [
     "AssociatorCrash",
@@ -35,4 +37,6 @@ __all__ = [
     "RunnerHooks",
     "SlamRunner",
     "Step",
+    "Window",
+    "WindowSettingsError",
 ]
