@@ -285,3 +285,25 @@ def test_lsda_single_pair_verifies_a_window_with_one_mapped_landmark() -> None:
         res = make_associator("lsda", fov=None, single_pair=single).associate(ekf, scan)
         assert [f.key for f in res.diagnostics.fallbacks] == fallback
         assert res.pairs == [(0, 0)] and res.new == [1, 2]
+
+
+def test_sweep_windows_follow_the_head(camera_sim: object) -> None:
+    """``sweep=True``: a decision covers the frames of one sweep (1 s, 5 frames of 0.2 s;
+    the frame at the turn ends it), ``known`` stays exact."""
+    from slam.sim.simulate import SimRun
+
+    assert isinstance(camera_sim, SimRun)
+    from slam.models import BicycleModel
+    from slam.sim.stream import sim_steps
+
+    runner = SlamRunner(
+        BicycleModel(camera_sim.vehicle.wheelbase_m), RB, "known",
+        initial_pose=camera_sim.initial_estimate,
+        initial_pose_cov=camera_sim.noise.initial_pose_cov,
+        control_cov=camera_sim.noise.control_cov, fov=SectorFov(8.0, math.radians(30.0)),
+        window=Window(sweep=True), require_true_ids=True,
+    )
+    log = runner.run(sim_steps(camera_sim))
+    spans = [len(d.sets) for d in log.decisions]
+    assert max(spans) <= 6 and sorted(set(spans[1:-1])) == [5]
+    assert sum(d.outcomes[1] for d in log.decisions if d.outcomes is not None) == 0
