@@ -18,6 +18,7 @@ mapped first: association at re-entry with a large pose uncertainty).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, cast
@@ -30,6 +31,8 @@ from slam.ekf import JACOBIAN_POLICIES, JacobianPolicy
 from slam.errors import SlamError
 from slam.evaluation.runner import RunResult, run_method
 from slam.evaluation.summary import MethodSummary, summarize
+from slam.runner.management import LandmarkManagement
+from slam.runner.window import Window
 from slam.sim import (
     NoiseParams,
     SimRun,
@@ -40,6 +43,7 @@ from slam.sim import (
     simulate_run,
     visibility_stats,
 )
+from slam.sim.camera import CameraSensor
 from slam.sim.simulate import Route, drive_route, scan_steps, visible_landmarks
 
 #: Tim Bailey's example route (``example_webmap.mat`` / ``example_densemap.mat`` of his
@@ -105,6 +109,8 @@ class World:
     visibility: VisibilityStats
     scenario: str = "paper"
     blind: BlindWindow | None = None
+    #: the camera on its sweeping head instead of Bailey's sensor (``hil eval paper --sensor``)
+    camera: CameraSensor | None = None
 
 
 @dataclass(frozen=True)
@@ -262,7 +268,8 @@ class ExperimentConfig:
         if not self.methods:
             raise ExperimentConfigError("no methods given")
         for m in self.methods:
-            associator_class(split_method(m)[0])  # a missing module: one clear line
+            # a missing module: one clear line
+            associator_class(split_method(split_window(m)[0])[0])
         if not self.filters:
             raise ExperimentConfigError("no filters given")
         for f in self.filters:
@@ -317,7 +324,7 @@ def simulate_task(
     seq = run_seed(seed, noise, run_index)
     sim = simulate_run(
         world.landmarks, world.route, noise_params(noise), np.random.default_rng(seq),
-        world.vehicle,
+        world.vehicle, camera=world.camera,
     )
     if world.blind is not None:
         sim = blind_scans(sim, world.blind)
@@ -371,11 +378,23 @@ def run_task(
     matrices are small, and on a loaded machine BLAS threads waiting on each other made a run
     several times slower (measured here: ``known`` 4-9 s of CPU instead of 1.6-1.9 s)."""
     sim, assoc_seed = simulate_task(world, noise, run_index, seed, filter_noise_scale)
-    base, ideal = split_method(method)
-    return run_method(
+    name, window = split_window(method)
+    base, ideal = split_method(name)
+    if world.camera is None and window is None:
+        return run_method(
+            sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal,
+            jacobians=jacobians,
+        )
+    # the camera experiment: landmark management for every method (per scan and windowed),
+    # and LSDA verifies a seed of one pairing (a sparse view often holds one mapped landmark)
+    if base == "lsda":
+        options = {"single_pair": True, **(options or {})}
+    result = run_method(
         sim, base, seed=assoc_seed, run_index=run_index, options=options, ideal_ekf=ideal,
-        jacobians=jacobians,
+        management=LandmarkManagement(), window=window, jacobians=jacobians,
     )
+    result.method = method
+    return result
 
 
 def run_one(world: World, cfg: ExperimentConfig, task: Task) -> RunResult:
@@ -385,6 +404,22 @@ def run_one(world: World, cfg: ExperimentConfig, task: Task) -> RunResult:
         cfg.method_options.get(task.method), cast(JacobianPolicy, task.filter),
         cfg.filter_noise_scale,
     )
+
+
+#: the window of the camera experiment's ``NAME+window`` (docs/slam.md, "Windows of poses")
+CAMERA_WINDOW = Window(points=4)
+#: method suffixes: windows of poses with stochastic cloning / odometry compensation
+WINDOW_SUFFIXES = {"+window": CAMERA_WINDOW,
+                   "+odometry": dataclasses.replace(CAMERA_WINDOW, compensation="odometry")}
+
+
+def split_window(name: str) -> tuple[str, Window | None]:
+    """``"lsda+window"`` -> ``("lsda", CAMERA_WINDOW)``; ``"lsda+odometry"`` -> the same
+    window with odometry compensation; ``"lsda"`` -> ``("lsda", None)``."""
+    for suffix, window in WINDOW_SUFFIXES.items():
+        if name.endswith(suffix):
+            return name[: -len(suffix)], window
+    return name, None
 
 
 # ---- aggregation -----------------------------------------------------------------------

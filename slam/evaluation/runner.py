@@ -33,6 +33,8 @@ from slam.runner import (
     RunnerHooks,
     SlamRunner,
 )
+from slam.runner.window import Window
+from slam.sensor import SectorFov
 from slam.sim.simulate import SimRun
 from slam.sim.stream import sim_steps
 
@@ -134,6 +136,7 @@ def run_method(
     on_scan: ScanCallback | None = None,
     management: LandmarkManagement | None = None,
     jacobians: JacobianPolicy | None = None,
+    window: Window | None = None,
 ) -> RunResult:
     """Run EKF-SLAM with association ``method`` over ``sim``. A :class:`SlamError` (e.g. a
     :class:`CovarianceError`) or a broken association contract (``ValueError`` from
@@ -151,6 +154,9 @@ def run_method(
     ``on_scan(k, ekf, scan, result)`` is called after scan ``k``'s update (for logging a run:
     it must not modify the filter); ``result.diagnostics.time_s`` is set by then.
     ``management``: landmark management (:class:`slam.runner.LandmarkManagement`; None: off).
+    ``window``: association over windows of poses (:class:`slam.runner.window.Window`; None:
+    per scan). With a camera (``sim.camera``) the field of view is its sector, in the frame of
+    each scan's sensor pose.
     """
     cpu0 = time.process_time()
     if jacobians is None:
@@ -159,7 +165,9 @@ def run_method(
         raise SlamError("the ideal EKF linearises at the truth: it has no Jacobian policy "
                         f"{jacobians!r} (use 'standard')")
     vehicle, noise = sim.vehicle, sim.noise
-    fov = SensorFov(vehicle.max_range_m, vehicle.front_half_plane)
+    fov: Any = SensorFov(vehicle.max_range_m, vehicle.front_half_plane)
+    if sim.camera is not None:
+        fov = SectorFov(sim.camera.max_range_m, sim.camera.half_fov_rad)
     motion: Any = BicycleModel(vehicle.wheelbase_m)
     observation: Any = RangeBearingModel()
     hooks = None
@@ -173,7 +181,7 @@ def run_method(
         control_cov=noise.control_cov, fov=fov,
         filter_options={"update_form": update_form, "jacobians": jacobians},
         full_check_every=FULL_CHECK_EVERY, require_true_ids=True, hooks=hooks,
-        management=management,
+        management=management, window=window,
         on_decision=None if on_scan is None
         else lambda d, ekf: on_scan(d.index, ekf, d.scan, d.result),
     )
@@ -210,8 +218,17 @@ def _run_result(
     pair_high = np.zeros(k_scans, dtype=np.int64)
     pair_low = np.zeros(k_scans, dtype=np.int64)
     gate_counts = np.zeros((k_scans, 2), dtype=np.int64)
-    for k, d in enumerate(log.decisions):
-        est[k], covs[k] = d.pose, d.pose_cov
+    counts = dict(log.counts)
+    if runner.window is not None:  # windows: the estimate after every scan
+        done = len(runner.set_estimates)
+        for k, (pose, cov) in enumerate(runner.set_estimates):
+            est[k], covs[k] = pose, cov
+        counts["update_time_us"] = int(round(1e6 * sum(d.update_time_s for d in log.decisions)))
+    for i, d in enumerate(log.decisions):
+        # per scan: decision i is scan i; windows: a decision's figures at its last scan
+        k = i if runner.window is None else d.sets[-1]
+        if runner.window is None:
+            est[k], covs[k] = d.pose, d.pose_cov
         assert d.outcomes is not None  # require_true_ids
         outcomes[k], n_pred[k], times[k] = d.outcomes, d.n_predicted, d.time_s
         if d.joint_dof:
@@ -221,6 +238,15 @@ def _run_result(
             pair_high[k] = int(np.sum(pn > PAIR_NIS_HIGH))
             pair_low[k] = int(np.sum(pn < PAIR_NIS_LOW))
             gate_counts[k] = (int(np.sum(pn > CHI2_2_GATE)), int(np.sum(pn > CHI2_2_AUGMENT)))
+    # how often the associator ran its own method: decisions with observations and no fallback
+    counts["decisions"] = len(log.decisions)
+    # ... among the decisions with something to decide (an individually compatible pair)
+    counts["decisions_with_observations"] = sum(
+        1 for d in log.decisions if d.result.diagnostics.n_candidates
+    )
+    counts["decisions_own_method"] = sum(
+        1 for d in log.decisions if d.result.diagnostics.n_candidates and not d.fallbacks
+    )
     true_poses = sim.route.poses[sim.scan_steps]
     nees = np.full(k_scans, np.nan)
     nees[:done] = pose_nees(true_poses[:done], est[:done], covs[:done])
@@ -231,6 +257,6 @@ def _run_result(
         n_predicted=n_pred, final_landmarks=log.landmarks, final_landmark_covs=log.landmark_covs,
         slot_owner=owner, duplicates=log.duplicates or 0, fallbacks=log.fallbacks,
         failure=failure, scans_done=done, assoc_time_s=times, cpu_time_s=cpu_s,
-        counts=log.counts, nis=nis, nis_dof=nis_dof, pair_nis_sum=pair_sum,
+        counts=counts, nis=nis, nis_dof=nis_dof, pair_nis_sum=pair_sum,
         pair_nis_high=pair_high, pair_nis_low=pair_low, gate_counts=gate_counts,
     )
