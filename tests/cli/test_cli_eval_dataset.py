@@ -80,14 +80,15 @@ def test_bad_arguments_are_one_line(argv: list[str], text: str, syn_dir: Path, t
 
 # ---- the regression on real data ------------------------------------------------------------
 #: measured on Dataset6, the first 300 s, LSDA, ids hidden, the importer's noise model, no field
-#: of view (docs/datasets.md): (tp, false pairings) and the precision they give
-MEASURED = {1: (308, 106), 2: (320, 433)}
+#: of view, the default (FEJ) filter (docs/datasets.md): (tp, false pairings) and the precision
+#: they give (the standard filter gave (308, 106) and (320, 433))
+MEASURED = {1: (309, 105), 2: (362, 378)}
 PRECISION_TOLERANCE = 0.05
 
 
 @pytest.mark.parametrize("robot", [1, 2])
 def test_lsda_precision_first_300_s(robot: int, shared_data: Path, tmp_path: Path) -> None:
-    """LSDA's per-post precision is far below 0.99 on MRCLAM (measured 0.744 and 0.425), and
+    """LSDA's per-post precision is far below 0.99 on MRCLAM (measured 0.746 and 0.489), and
     every false pairing is with another post of the same cluster (posts 0.15 to 0.36 m apart,
     clusters 1.72 m or more apart): the cluster precision is at least 0.99 (measured 1.0)."""
     log = tmp_path / "r.mcap"

@@ -44,8 +44,12 @@ def test_a_camera_run_reports_per_scan_and_windowed(tmp_path: Path) -> None:
     report = (out / "report.md").read_text()
     assert "## Camera sensor: per scan and windowed association" in report
     cam = json.loads((out / "results.json").read_text())["camera"]["low"]
-    assert set(cam) == {"known", "lsda", "lsda+window"}
+    # both filters (the default): the library's default (fej) under the method's name, the
+    # other one named
+    assert set(cam) == {"known", "lsda", "lsda+window", "known (standard)", "lsda (standard)",
+                        "lsda+window (standard)"}
     assert cam["known"]["fp"] == 0 and cam["known"]["observations"] > 0
+    assert cam["lsda (standard)"]["observations"] == cam["lsda"]["observations"]
     assert cam["lsda+window"]["decisions"] < cam["lsda"]["decisions"]
     assert cam["lsda+window"]["own_method_fraction"] >= 0.95
     assert cam["lsda"]["observations"] == cam["lsda+window"]["observations"]
