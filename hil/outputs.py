@@ -108,6 +108,26 @@ def check_output(
     return p
 
 
+
+def check_live_output(
+    out: Path, *, force: bool, inputs: Sequence[str | os.PathLike[str]] = ()
+) -> Path:
+    """The checks of a live recording's output (``hil record``, ``hil run``): ``out`` must be a
+    ``.mcap`` file and, with its ``.part`` (where it is written until the run ends), pass
+    :func:`check_output`; a ``.part`` left by a killed run is refused with the command that
+    completes it. Returns the ``.part`` path."""
+    from hil.config import ConfigFileError
+
+    if out.suffix.lower() != ".mcap":
+        raise ConfigFileError(f"{out}: output must be a .mcap file")
+    part = part_path(out)
+    check_output(out, force=force, inputs=inputs)
+    if (part.exists() or part.is_symlink()) and not force:
+        raise OutputError(f"{part}: exists, from a run that was killed? "
+                          f"'hil log recover {part} -o {out}' completes it; --force replaces it")
+    check_output(part, force=force, inputs=inputs)
+    return part
+
 def check_output_dir(
     path: str | os.PathLike[str],
     names: Iterable[str],

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 from hil.argtypes import positive_seconds
 from hil.config import ConfigFileError, load_config
-from hil.outputs import OutputError, add_force_argument, check_output, commit, part_path
+from hil.outputs import add_force_argument, check_live_output, commit
 
 if TYPE_CHECKING:
     from hil.runtime import RecordSession
@@ -94,14 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.signals import StopSignal, shielded
 
     out = Path(args.out)
-    if out.suffix.lower() != ".mcap":
-        raise ConfigFileError(f"{out}: output must be a .mcap file")
-    part = part_path(out)
-    check_output(out, force=args.force, inputs=[args.config])
-    if (part.exists() or part.is_symlink()) and not args.force:
-        raise OutputError(f"{part}: exists, from a recording that was killed? "
-                          f"'hil log recover {part} -o {out}' completes it; --force replaces it")
-    check_output(part, force=args.force, inputs=[args.config])
+    part = check_live_output(out, force=args.force, inputs=[args.config])
     plan = RecordPlan.from_config(load_config(args.config))
     duration = args.duration if args.duration is not None else plan.duration_s
     if duration is not None and not (math.isfinite(duration) and duration > 0):
