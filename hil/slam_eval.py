@@ -56,6 +56,18 @@ for _m in PER_SCAN_METHODS:
     register_method(_m, _m, description=f"per-scan {_m}" + (" (true ids)" if _m == "known"
                                                           else ""))
 
+#: the window of the ``NAME+window`` variants: the camera experiment's
+#: (slam.evaluation.experiment.CAMERA_WINDOW, ``Window(points=4)``, stochastic cloning)
+WINDOW_SPEC = "points=4"
+#: the windowed variants (docs/datasets.md): as the camera experiment runs them, LSDA with a
+#: seed of one pairing verified (``single_pair``: a sparse view often holds one mapped landmark)
+WINDOWED_METHODS = ("nn+window", "jcbb+window", "lsda+window")
+for _m in ("nn", "jcbb", "lsda"):
+    register_method(
+        f"{_m}+window", _m, description=f"{_m} over windows of poses ({WINDOW_SPEC}, cloning)"
+        + (", single_pair" if _m == "lsda" else ""), window=WINDOW_SPEC,
+        **({"associator_options": {"single_pair": True}} if _m == "lsda" else {}))
+
 
 def parse_methods(spec: str | Iterable[str]) -> list[str]:
     """Method variant names from ``"a,b"`` or a list: known, each once, at least one."""

@@ -18,6 +18,7 @@ unless ``--force``; written under a temporary name and renamed at the end).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import heapq
 import json
 import math
@@ -39,7 +40,7 @@ from slam.policy import DEFAULT_JACOBIANS, JACOBIAN_POLICIES
 
 if TYPE_CHECKING:
     from slam.evaluation.scoring import RunScore
-    from slam.runner import RunLog
+    from slam.runner import RunLog, Window
 
 METHODS = ("lsda", "jcbb", "nn", "known")
 
@@ -84,6 +85,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--reorder-window-s", type=finite_float(at_least=0.0), default=1.0,
                    help="messages are put in stamp order within this window (default 1 s); "
                    "an older one is dropped and counted")
+    p.add_argument("--window", metavar="RULE=V[,RULE=V]", default=None,
+                   help="associate over windows of poses (docs/slam.md, \"Windows of poses\"): "
+                   "a window is decided when it holds points=K distinct points, "
+                   "observations=K observations or spans seconds=T s (default: per scan)")
+    p.add_argument("--window-compensation", choices=("clone", "odometry"), default="clone",
+                   help="how a window's poses are related: stochastic cloning (the default) "
+                   "or odometry compensation; used with --window")
     add_force_argument(p)
     p.set_defaults(func=run)
 
@@ -196,6 +204,9 @@ def replay_runs(
     map_period_s: float | None = None,
     tap: Callable[[Any], None] | None = None,
     jacobians: str = DEFAULT_JACOBIANS,
+    window: str | Window | None = None,
+    window_compensation: str = "clone",
+    associator_options: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """SLAM over ``log`` once per ``(method, out)`` of ``runs``, from one pass over the log:
     the stages (or the decoded topics) feed one :class:`SlamStage` per run. A log without the
@@ -205,13 +216,23 @@ def replay_runs(
     ``progress()`` is called after each decision of the first run; ``tap(decoded)`` with every
     message the stages (or the log) give, before the SLAM stages see it. The time of the shared
     stages (decode, perception) is each run's; their sum is not the wall time. ``jacobians``:
-    the filter's Jacobian policy (``slam.policy``)."""
-    from hil.pipeline.slam_stage import DEFAULT_MAP_PERIOD_NS, SlamOptions, SlamStage
+    the filter's Jacobian policy (``slam.policy``). ``window``: association over windows of
+    poses, a :class:`slam.runner.Window` or its ``--window`` text (with
+    ``window_compensation``), None: per scan. ``associator_options``: keyword arguments of the
+    associator (``slam.association.make_associator``), for every run."""
+    from hil.pipeline.slam_stage import (
+        DEFAULT_MAP_PERIOD_NS,
+        SlamOptions,
+        SlamStage,
+        parse_window,
+        window_spec,
+    )
     from hil.pipeline.stages import FieldReplay, PipelineError
     from hil.stream import LANDMARKS_TOPIC, ODOMETRY_TOPIC, StreamCounts, read_truth
     from logs import Recorder
     from slam.evaluation.scoring import score_run
 
+    win = parse_window(window, window_compensation) if isinstance(window, str) else window
     topics, need_stages = replay_plan(log)
     use_stages = need_stages if stages is None else stages
     if need_stages and not use_stages:
@@ -223,7 +244,8 @@ def replay_runs(
                  else int(round(map_period_s * 1e9)))
     base = SlamOptions(max_range_m=max_range_m, fov_deg=fov_deg, management=management,
                        reorder_window_ns=int(round(reorder_window_s * 1e9)),
-                       map_period_ns=period_ns, jacobians=jacobians)
+                       map_period_ns=period_ns, jacobians=jacobians, window=win,
+                       associator_options=associator_options)
     field: FieldReplay | None = None
     times: dict[str, float] = defaultdict(float)
     cpu: dict[str, float] = defaultdict(float)
@@ -258,6 +280,9 @@ def replay_runs(
                 out, overwrite=True, mode="offline",
                 metadata={"source": log.name, "method": da, "filter": jacobians,
                           "management": "on" if management else "off",
+                          "window": window_spec(win),
+                          "associator_options": json.dumps(associator_options or {},
+                                                           sort_keys=True),
                           "stages": "on" if use_stages else "off"}))
             counts = StreamCounts(truth=truth_counts.truth, dropped=truth_counts.dropped.copy())
             slam_stages.append(SlamStage(
@@ -293,6 +318,9 @@ def replay_runs(
             "filter": jacobians,
             "stages": use_stages,
             "management": mgmt.__dict__ if mgmt is not None else None,
+            "window": None if win is None else {**dataclasses.asdict(win),
+                                                "spec": window_spec(win)},
+            "associator_options": dict(associator_options or {}),
             "field_of_view": None if fov is None else {
                 "max_range_m": fov.max_range_m,
                 "fov_deg": math.degrees(2 * fov.half_angle_rad)},
@@ -383,8 +411,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigFileError(f"{out}: output must be a .mcap file")
     if not log.is_file():
         raise ConfigFileError(f"{log}: no such file")
+    from hil.pipeline.slam_stage import parse_window
     from hil.stream import LANDMARKS_TOPIC
 
+    window = (None if args.window is None
+              else parse_window(args.window, args.window_compensation))
     topics, stages = replay_plan(log)  # before any output is touched
     inputs = [log]
     check_output(out, force=args.force, inputs=inputs)
@@ -401,12 +432,13 @@ def run(args: argparse.Namespace) -> int:
         res = replay(log, tmp_out, da=args.da, rate=args.rate, max_range_m=args.max_range_m,
                      fov_deg=args.fov_deg, management=args.manage,
                      reorder_window_s=args.reorder_window_s, progress=bar.update,
-                     jacobians=args.filter)
+                     jacobians=args.filter, window=window)
         if args.report is not None:
             write_report([res], {n: staged.add(args.report / n) for n in report_names()})
             shutil.copyfile(LAYOUT, staged.add(args.report / LAYOUT.name))
     score: RunScore = res["_score"]
-    line = (f"hil replay: {log.name}: {score.decisions} decisions ({res['method']}), "
+    wtext = f", window {res['window']['spec']}" if res["window"] else ""
+    line = (f"hil replay: {log.name}: {score.decisions} decisions ({res['method']}{wtext}), "
             f"{res['landmarks']} landmarks")
     if res["true_landmarks"]:
         line += f" ({res['true_landmarks']} true)"

@@ -37,7 +37,7 @@ import heapq
 import math
 import time
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,7 +67,52 @@ from slam.runner import (
     RunLog,
     SlamRunner,
     Step,
+    Window,
+    WindowSettingsError,
 )
+
+#: the window rules ``--window`` accepts: name -> type of its value
+WINDOW_RULES: dict[str, type] = {"points": int, "observations": int, "seconds": float}
+
+
+def parse_window(spec: str, compensation: str = "clone") -> Window:
+    """``"points=4"``, ``"observations=6"`` or ``"seconds=2.5"`` (rules joined by ``,`` are
+    all used: the window is decided as soon as one holds) -> :class:`slam.runner.Window` with
+    ``compensation`` (``clone`` or ``odometry``). :class:`WindowSettingsError` (one line)
+    for anything else."""
+    kw: dict[str, Any] = {}
+    for part in [p.strip() for p in spec.split(",")]:
+        name, eq, value = part.partition("=")
+        name = name.strip()
+        if not eq or name not in WINDOW_RULES:
+            raise WindowSettingsError(
+                f"window {spec!r}: each rule is NAME=VALUE with NAME one of "
+                f"{', '.join(WINDOW_RULES)}")
+        if name in kw:
+            raise WindowSettingsError(f"window {spec!r}: {name} given twice")
+        try:
+            kw[name] = WINDOW_RULES[name](value.strip())
+        except ValueError:
+            kind = "an integer" if WINDOW_RULES[name] is int else "a number"
+            raise WindowSettingsError(
+                f"window {spec!r}: {name} needs {kind}, got {value.strip()!r}") from None
+    if compensation not in ("clone", "odometry"):
+        raise WindowSettingsError(
+            f"window compensation must be 'clone' or 'odometry', got {compensation!r}")
+    try:
+        return Window(compensation=compensation, **kw)  # type: ignore[arg-type]
+    except WindowSettingsError as exc:
+        raise WindowSettingsError(f"window {spec!r}: {exc}") from None
+
+
+def window_spec(window: Window | None) -> str:
+    """The ``--window`` text of ``window`` (its compensation after ``/``), ``"off"`` for None."""
+    if window is None:
+        return "off"
+    rules = [f"{k}={getattr(window, k)}" for k in WINDOW_RULES if getattr(window, k) is not None]
+    if window.sweep:
+        rules.append("sweep")
+    return f"{','.join(rules) or 'per-set'}/{window.compensation}"
 
 #: topics copied from the input to the output as they are
 COPY_TOPICS = ("/camera/image", "/camera/calibration", "/diagnostics",
@@ -90,6 +135,10 @@ class SlamOptions:
     copy_topics: tuple[str, ...] = COPY_TOPICS
     draw_detections: bool = True  # /slam/detections when the landmarks come with pixels
     jacobians: str = DEFAULT_JACOBIANS  # the filter's Jacobian policy (slam.policy)
+    #: association over windows of poses (slam.runner.Window; None: per scan)
+    window: Window | None = None
+    #: keyword arguments of the associator (slam.association.make_associator), or None
+    associator_options: Mapping[str, Any] | None = None
 
     def fov(self) -> SectorFov | None:
         if self.max_range_m is None:
@@ -146,6 +195,9 @@ class SlamStage:
         self._last_decision: Decision | None = None
         self._end_ns = 0  # the latest log time written
         self._finished: RunLog | None = None
+        #: the observation sets given to the runner and not yet decided (windows), by index
+        self._sets: dict[int, ObservationSet] = {}
+        self._n_sets = 0
 
     # ------------------------------------------------------------------ input
     def feed(self, d: Decoded) -> None:
@@ -232,7 +284,9 @@ class SlamStage:
             OdometryIncrementModel(), RangeBearingModel(), self.options.da,
             initial_pose=initial, initial_pose_cov=np.zeros((3, 3)), fov=self.fov,
             management=self.management,
-            filter_options={"jacobians": self.options.jacobians})
+            filter_options={"jacobians": self.options.jacobians}, window=self.options.window,
+            associator_options=(None if self.options.associator_options is None
+                                else dict(self.options.associator_options)))
 
     def _true_pose_at(self, stamp_ns: int) -> np.ndarray | None:
         tr = self.truth
@@ -248,6 +302,9 @@ class SlamStage:
             self.runner = self._start(s)
             self.first_ns = s.stamp_ns
         self.last_ns = s.stamp_ns
+        if isinstance(s, ObservationSet) and self.options.window is not None:
+            self._sets[self._n_sets] = s
+            self._n_sets += 1
         t0 = _clock()
         d = self.runner.step(s)
         wall, cpu = _clock()
@@ -274,20 +331,33 @@ class SlamStage:
         ekf = runner.ekf
         slots = runner.book.confirmed_slots()
         covs = np.array([ekf.landmark_cov(int(j)) for j in slots]).reshape(-1, 2, 2)
-        # observations as written (moving ones left out): their index in the scan
-        at = {i: k for k, (_, i) in enumerate(d.obs_refs)}
+        if self.options.window is not None:
+            # a window's decision: its observations (moving ones left out) as the runner
+            # names them, (set position, index in the set), each in its own set's frame
+            sets = [self._sets.pop(i) for i in d.sets]
+            z = np.array([sets[p].z[i] for p, i in d.obs_refs]).reshape(-1, 2)
+            noise = np.array([_noise_of(sets[p], i) for p, i in d.obs_refs]).reshape(-1, 2, 2)
+            ids_ok = all(sets[p].true_ids is not None for p, _ in d.obs_refs)
+            true_ids = (tuple(int(sets[p].true_ids[i]) for p, i in d.obs_refs)  # type: ignore[index]
+                        if ids_ok else None)
+            pairs, new, discarded = list(d.pairs), list(d.new), list(d.discarded)
+        else:
+            # observations as written (moving ones left out): their index in the scan
+            at = {i: k for k, (_, i) in enumerate(d.obs_refs)}
+            z, noise, true_ids = d.scan.z, d.scan.noise_cov, d.scan.true_ids
+            pairs = [(at[i], lid) for i, lid in d.pairs]
+            new, discarded = [at[i] for i in d.new], [at[i] for i in d.discarded]
         self.writer.write_scan(
             d.stamp_ns, est_pose=d.pose, pose_cov=d.pose_cov,
             landmarks_xy=ekf.landmarks[slots], landmark_covs=covs,
-            true_pose=self._true_pose_at(d.stamp_ns), z=d.scan.z, noise_cov=d.scan.noise_cov,
-            true_ids=d.scan.true_ids, pairs=[(at[i], lid) for i, lid in d.pairs],
-            new=[at[i] for i in d.new], discarded=[at[i] for i in d.discarded],
+            true_pose=self._true_pose_at(d.stamp_ns), z=z, noise_cov=noise,
+            true_ids=true_ids, pairs=pairs, new=new, discarded=discarded,
             joint_nis=d.joint_nis, fallbacks=d.fallbacks,
             landmark_ids=[int(v) for v in runner.book.ids[slots]],
         )
         self.writer.write_nis(d.stamp_ns, ekf.last_update if d.joint_dof else None,
                               [lid for _, lid in d.pairs])
-        if pixels is not None:
+        if pixels is not None and self.options.window is None:
             self.writer.write_detections(d.stamp_ns, pixels, decision_outcomes(d, len(pixels)),
                                          _set_true_ids(d))
             self.detections_drawn += 1
@@ -336,6 +406,14 @@ class SlamStage:
         wall, cpu = _clock()
         self.times_s[key] += wall - t0[0]
         self.cpu_s[key] += cpu - t0[1]
+
+
+def _noise_of(s: ObservationSet, i: int) -> np.ndarray:
+    """Observation ``i``'s noise covariance (2, 2) in set ``s`` (the stage's sets carry one)."""
+    r = s.noise_cov
+    if r is None:
+        raise SlamError(f"observation set at {s.stamp_ns} ns has no noise covariance")
+    return np.asarray(r if r.ndim == 2 else r[i])
 
 
 def decision_outcomes(d: Decision, n: int) -> list[tuple[str, int | None]]:
