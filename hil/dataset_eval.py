@@ -211,8 +211,11 @@ def report_markdown(res: DatasetEvalResult) -> str:
     lines += ["", "precision = tp / (tp + fp), recall = tp / (tp + fp + false new + discarded) "
               "(per observation against the barcodes); duplicates: map landmarks beyond one per "
               "true landmark at the end; ATE: position RMSE against the Vicon truth after SE(2) "
-              "alignment (as evo_ape); a cluster: posts closer than 0.5 m; cluster precision "
-              "counts a pairing with another post of the same cluster as right.", "",
+              "alignment (as evo_ape); RPE: RMSE of the relative pose error (translation, "
+              "rotation) over pose pairs 1 m of true path apart (as evo_rpe --delta 1 "
+              "--delta_unit m --pairs_from_reference); a cluster: posts closer than 0.5 m; "
+              "cluster precision counts a pairing with another post of the same cluster as "
+              "right.", "",
               "## Confusion (false pairings)", ""]
     for r in cfg.robots:
         rep = res.imports[r]
@@ -319,7 +322,7 @@ def write_outputs(res: DatasetEvalResult, stage: Path) -> None:
 def summary_lines(res: DatasetEvalResult) -> Iterator[str]:
     cols = (("robot", "robot"), ("method", "method"), ("precision", "precision"),
             ("recall", "recall"), ("false pairings", "fp"), ("false new", "false_new"),
-            ("duplicates", "duplicates"), ("ATE m", "ate_m"))
+            ("duplicates", "duplicates"), ("ATE m", "ate_m"), ("RPE m per m", "rpe_m"))
     yield "  ".join(f"{h:>14}" for h, _ in cols)
     for row in res.rows:
         yield "  ".join(f"{fmt(row.get(k)):>14}" for _, k in cols)

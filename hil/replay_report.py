@@ -127,6 +127,11 @@ def _run_section(r: Mapping[str, Any]) -> list[str]:
                      f"alignment (rotation {math.degrees(a.rotation_rad):.2f} deg), "
                      f"{u.rmse_m:.3f} m unaligned; {a.n} poses, {a.unmatched} without a true "
                      "pose within 10 ms")
+        if score.rpe is not None:
+            rp = score.rpe
+            lines.append(f"- RPE per {rp.delta_m:g} m of true path (RMSE, as evo_rpe --delta 1 "
+                         f"--delta_unit m --pairs_from_reference): {rp.trans_rmse_m:.3f} m, "
+                         f"{math.degrees(rp.rot_rmse_rad):.2f} deg over {rp.n} pairs")
     else:
         lines.append("- NEES / ATE: no true trajectory in the log")
     for name, c in (("joint update", score.nis_joint), ("each pairing", score.nis_pairs)):

@@ -92,6 +92,7 @@ ROW_COLUMNS: tuple[tuple[str, str], ...] = (
     ("precision", "precision"), ("recall", "recall"), ("false pairings", "fp"),
     ("false new", "false_new"), ("discarded", "discarded"), ("duplicates", "duplicates"),
     ("landmarks", "landmarks"), ("ATE m", "ate_m"), ("ATE unaligned m", "ate_unaligned_m"),
+    ("RPE m per m", "rpe_m"), ("RPE deg per m", "rpe_deg"),
     ("NEES mean", "nees_mean"), ("joint NIS/dof", "nis_joint_per_dof"),
     ("moving left out", "excluded_moving"),
     ("false pairings within a cluster", "fp_within_cluster"),
@@ -127,6 +128,9 @@ def score_row(method: str, results: Mapping[str, Any]) -> dict[str, Any]:
     ate_a, ate_u = s.get("ate_aligned"), s.get("ate_unaligned")
     row["ate_m"] = ate_a["rmse_m"] if ate_a else None
     row["ate_unaligned_m"] = ate_u["rmse_m"] if ate_u else None
+    rp = s.get("rpe")
+    row["rpe_m"] = rp["trans_rmse_m"] if rp else None
+    row["rpe_deg"] = math.degrees(rp["rot_rmse_rad"]) if rp else None
     row["nees_mean"] = s.get("nees_mean")
     nis = s.get("nis_joint") or {}
     row["nis_joint_per_dof"] = nis.get("mean_per_dof") if nis.get("n") else None
@@ -179,7 +183,7 @@ def run_method(log: Path, out_mcap: Path, method: str, common: Mapping[str, Any]
         "joint_nis_per_dof": np.array([d.joint_nis / d.joint_dof if d.joint_dof > 0
                                        else np.nan for d in decisions]),
         "landmarks": np.asarray(run_log.landmarks),
-        "confusion": confusion(run_log),
+        "confusion": confusion(run_log, res.get("_window_true_ids")),
     }
     row = score_row(method, public)
     truth_lm = read_true_landmarks(log)
@@ -191,21 +195,28 @@ def run_method(log: Path, out_mcap: Path, method: str, common: Mapping[str, Any]
     return MethodRun(method, public, row, dict(res["_measured"]), series)
 
 
-def confusion(run_log: Any) -> dict[tuple[int, int], int]:
+def confusion(run_log: Any, window_true_ids: Mapping[int, Any] | None = None
+              ) -> dict[tuple[int, int], int]:
     """How often an observation of true id ``t`` was paired with a landmark made from true id
     ``o``: ``{(t, o): count}`` (the diagonal are the right pairings; ``o = -1``: a landmark
-    made from an unlabelled observation). From the decisions' stable landmark ids."""
+    made from an unlabelled observation). From the decisions' stable landmark ids.
+    ``window_true_ids``: per window decision (by index), the true ids of its observations in
+    the order of ``obs_refs`` (:attr:`hil.pipeline.slam_stage.SlamStage.window_true_ids`)."""
     owner: dict[int, int] = {}
     out: dict[tuple[int, int], int] = {}
     for d in run_log.decisions:
         ids = d.scan.true_ids
         at = {i: k for k, (_, i) in enumerate(d.obs_refs)}
+        if window_true_ids is not None and d.index in window_true_ids:
+            ids = window_true_ids[d.index]  # pairs / new index the window's observations
+            at = {k: k for k in range(len(d.obs_refs))}
+        # the new landmarks first: a window's other observations of one may be paired with it
+        for i, lid in zip(d.new, d.new_ids, strict=True):
+            owner[int(lid)] = int(ids[at[i]]) if ids is not None else -1
         for i, lid in d.pairs:
             if ids is not None and lid in owner and ids[at[i]] >= 0:
                 key = (int(ids[at[i]]), owner[lid])
                 out[key] = out.get(key, 0) + 1
-        for i, lid in zip(d.new, d.new_ids, strict=True):
-            owner[int(lid)] = int(ids[at[i]]) if ids is not None else -1
     return dict(sorted(out.items()))
 
 

@@ -183,8 +183,10 @@ def replay(
     """Run SLAM over ``log`` and write ``out`` (replacing it: the command applies
     :mod:`hil.outputs`): :func:`replay_runs` with one run. Returns its results
     (``results.json``'s content) and, under the keys ``"_log"``, ``"_score"``, ``"_truth"``,
-    ``"_true_landmarks"`` and ``"_measured"``, the run's :class:`RunLog`, :class:`RunScore`,
-    the true trajectory and landmarks and the measured times (not in ``results.json``)."""
+    ``"_true_landmarks"``, ``"_window_true_ids"`` and ``"_measured"``, the run's
+    :class:`RunLog`, :class:`RunScore`, the true trajectory and landmarks, the true ids of each
+    window decision's observations (:attr:`SlamStage.window_true_ids`) and the measured times
+    (not in ``results.json``)."""
     return replay_runs(log, [(da, out)], progress=progress, **kw)[0]
 
 
@@ -358,6 +360,7 @@ def replay_runs(
                                  max(0.0, cpu_s - sum(c for _, c in by_stage.values())))
         results["_log"], results["_score"] = run_log, score
         results["_truth"], results["_true_landmarks"] = truth, true_lms
+        results["_window_true_ids"] = st.window_true_ids
         results["_measured"] = {
             "wall_s": wall_s, "cpu_s": cpu_s, "log_s": span_s, "runs_together": len(runs),
             "time_per_decision_ms": _time_per_decision_ms(run_log), "stages": by_stage,
@@ -446,6 +449,8 @@ def run(args: argparse.Namespace) -> int:
         line += f", associations {score.association}, {score.duplicates} duplicates"
     if score.ate_aligned is not None:
         line += f", ATE {score.ate_aligned.rmse_m:.3f} m (SE(2)-aligned)"
+    if score.rpe is not None:
+        line += f", RPE {score.rpe.trans_rmse_m:.3f} m per {score.rpe.delta_m:g} m"
     if score.nis_joint.n:
         line += f", joint NIS/dof {score.nis_joint.mean_per_dof:.2f}"
     print(line)

@@ -198,6 +198,9 @@ class SlamStage:
         #: the observation sets given to the runner and not yet decided (windows), by index
         self._sets: dict[int, ObservationSet] = {}
         self._n_sets = 0
+        #: per window decision (by index): the true id of each of its observations, in the
+        #: order of ``Decision.obs_refs`` (``pairs``/``new`` index them), None without ids
+        self.window_true_ids: dict[int, tuple[int, ...] | None] = {}
 
     # ------------------------------------------------------------------ input
     def feed(self, d: Decoded) -> None:
@@ -332,14 +335,7 @@ class SlamStage:
         slots = runner.book.confirmed_slots()
         covs = np.array([ekf.landmark_cov(int(j)) for j in slots]).reshape(-1, 2, 2)
         if self.options.window is not None:
-            # a window's decision: its observations (moving ones left out) as the runner
-            # names them, (set position, index in the set), each in its own set's frame
-            sets = [self._sets.pop(i) for i in d.sets]
-            z = np.array([sets[p].z[i] for p, i in d.obs_refs]).reshape(-1, 2)
-            noise = np.array([_noise_of(sets[p], i) for p, i in d.obs_refs]).reshape(-1, 2, 2)
-            ids_ok = all(sets[p].true_ids is not None for p, _ in d.obs_refs)
-            true_ids = (tuple(int(sets[p].true_ids[i]) for p, i in d.obs_refs)  # type: ignore[index]
-                        if ids_ok else None)
+            z, noise, true_ids = self._window_observations(d)
             pairs, new, discarded = list(d.pairs), list(d.new), list(d.discarded)
         else:
             # observations as written (moving ones left out): their index in the scan
@@ -362,6 +358,27 @@ class SlamStage:
                                          _set_true_ids(d))
             self.detections_drawn += 1
 
+    def _window_observations(
+        self, d: Decision
+    ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...] | None]:
+        """A window decision's observations (moving ones left out) as the runner names them,
+        ``(set position, index in the set)``, each in its own set's frame: ``z`` (k, 2), their
+        noise (k, 2, 2) and true ids (None unless every set has them), recorded in
+        :attr:`window_true_ids`; the decision's sets are then forgotten."""
+        sets = [self._sets.pop(i) for i in d.sets]
+        z = np.array([sets[p].z[i] for p, i in d.obs_refs]).reshape(-1, 2)
+        noise = np.array([_noise_of(sets[p], i) for p, i in d.obs_refs]).reshape(-1, 2, 2)
+        ids: list[int] | None = []
+        for p, i in d.obs_refs:
+            t = sets[p].true_ids
+            if t is None:
+                ids = None
+                break
+            ids.append(int(t[i]))  # type: ignore[union-attr]
+        true_ids = None if ids is None else tuple(ids)
+        self.window_true_ids[d.index] = true_ids
+        return z, noise, true_ids
+
     # ------------------------------------------------------------------ end
     def finish(self) -> RunLog:
         """Release what is buffered, finish the run, write the final map. Idempotent."""
@@ -373,6 +390,10 @@ class SlamStage:
         t0 = _clock()
         log = self.runner.finish()
         self._add("ekf", t0)
+        if self.options.window is not None:  # the windows decided at the end of the stream
+            for d in log.decisions:
+                if d.index not in self.window_true_ids:
+                    self._window_observations(d)
         last = self._last_decision
         if last is not None:
             t0 = _clock()

@@ -1,6 +1,6 @@
 """Scoring: association confusion against the true ids (:class:`AssociationScorer`, kept by
 the runner as it goes) and the score of a whole run (:func:`score_run`): association
-confusion and duplicates (with true ids), pose NEES and ATE (with a truth trajectory), and
+confusion and duplicates (with true ids), pose NEES, ATE and RPE (with a truth trajectory), and
 the NIS of every pairing and every joint update (always: it needs no truth).
 """
 
@@ -18,9 +18,11 @@ from slam.evaluation.metrics import pose_nees
 from slam.evaluation.trajectory import (
     DEFAULT_MAX_DIFF_NS,
     Ate,
+    Rpe,
     Trajectory,
     associate_by_time,
     ate,
+    rpe,
 )
 from slam.runner import RunLog
 
@@ -80,6 +82,8 @@ class RunScore:
     ate_aligned: Ate | None
     ate_unaligned: Ate | None
     counts: dict[str, int]
+    #: relative pose error per metre of true path (slam.evaluation.trajectory.rpe)
+    rpe: Rpe | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain numbers (the NEES series left out), for JSON."""
@@ -113,6 +117,7 @@ def score_run(
     truth = truth if truth is not None else truth_of(log)
     nees = nees_mean = nees_inside = None
     ate_a = ate_u = None
+    rpe_1m = None
     if truth is not None and decisions:
         est = Trajectory(log.stamps_ns(), log.poses())
         i_est, i_ref = associate_by_time(est.stamps_ns, truth.stamps_ns, max_diff_ns)
@@ -127,6 +132,10 @@ def score_run(
                 ate_u = ate(est, truth, align=False, max_diff_ns=max_diff_ns)
             except ModelError:
                 ate_a = ate_u = None
+            try:
+                rpe_1m = rpe(est, truth, max_diff_ns=max_diff_ns)
+            except ModelError:  # a path shorter than one delta
+                rpe_1m = None
     joint = [d.joint_nis for d in decisions if d.joint_dof > 0]
     joint_dof = [d.joint_dof for d in decisions if d.joint_dof > 0]
     pairs = np.concatenate([d.pair_nis for d in decisions]) if decisions else np.zeros(0)
@@ -136,7 +145,7 @@ def score_run(
         duplicates=log.duplicates, nees=nees, nees_mean=nees_mean, nees_inside=nees_inside,
         nis_joint=chi_square_summary(np.asarray(joint), np.asarray(joint_dof), confidence),
         nis_pairs=chi_square_summary(pairs, np.full(pairs.size, 2), confidence),
-        ate_aligned=ate_a, ate_unaligned=ate_u, counts=dict(log.counts),
+        ate_aligned=ate_a, ate_unaligned=ate_u, counts=dict(log.counts), rpe=rpe_1m,
     )
 
 

@@ -10,6 +10,14 @@ error (ATE), as evo's ``evo_ape`` computes them.
 - :func:`ate`: the RMSE (and mean, median, max) of the position errors, after that alignment
   (``align=True``, evo's ``--align``) or in the estimate's own frame (``align=False``, plain
   ``evo_ape``); :class:`Ate` says which.
+- :func:`rpe`: the relative pose error per ``delta_m`` of travelled path, as
+  ``evo_rpe --delta 1 --delta_unit m --pairs_from_reference`` computes it (module
+  ``evo.core.metrics.RPE``): over the time-associated poses, the pairs ``(i, j)`` are
+  consecutive pose indices where the true path travelled since the previous index first
+  reaches ``delta_m`` (starting at the first pose); per pair the error pose
+  ``E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)`` (Q true, P estimated), its translation norm (m) and its
+  rotation angle (rad); the RMSE, mean, median and max of each over the pairs. No alignment
+  (a relative error does not depend on the frame).
 """
 
 from __future__ import annotations
@@ -126,5 +134,77 @@ def ate(
         median_m=float(np.median(err)), max_m=float(np.max(err)),
         heading_rmse_rad=float(np.sqrt(np.mean(np.asarray(dth) ** 2))), n=int(i_est.size),
         aligned=align, rotation_rad=float(phi), translation_m=(float(t[0]), float(t[1])),
+        unmatched=int(len(est) - i_est.size),
+    )
+
+
+#: the path travelled between the two poses of an RPE pair (m): evo_rpe --delta 1 --delta_unit m
+DEFAULT_RPE_DELTA_M = 1.0
+
+
+@dataclass(frozen=True)
+class Rpe:
+    """Relative pose error over ``n`` pairs of poses ``delta_m`` of true path apart
+    (:func:`rpe`): translation RMSE, mean, median, max (m) and rotation RMSE, mean, max (rad).
+    ``unmatched``: estimates with no truth within the time tolerance."""
+
+    delta_m: float
+    trans_rmse_m: float
+    trans_mean_m: float
+    trans_median_m: float
+    trans_max_m: float
+    rot_rmse_rad: float
+    rot_mean_rad: float
+    rot_max_rad: float
+    n: int
+    unmatched: int = 0
+
+
+def path_pairs(xy: np.ndarray, delta_m: float) -> list[tuple[int, int]]:
+    """Consecutive pairs of indices of the positions ``xy`` (n, 2): a new index each time the
+    path travelled since the last one reaches ``delta_m`` (evo's ``filter_pairs_by_path``)."""
+    ids = [0]
+    travelled = 0.0
+    steps = np.hypot(*np.diff(np.asarray(xy, dtype=float).reshape(-1, 2), axis=0).T)
+    for i, step in enumerate(steps, start=1):
+        travelled += float(step)
+        if travelled >= delta_m:
+            ids.append(i)
+            travelled = 0.0
+    return list(zip(ids, ids[1:]))
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a^-1 b`` for SE(2) poses (k, 3): b in the frame of a."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.column_stack((c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[:, 2] - a[:, 2])))
+
+
+def rpe(
+    est: Trajectory,
+    truth: Trajectory,
+    *,
+    delta_m: float = DEFAULT_RPE_DELTA_M,
+    max_diff_ns: int = DEFAULT_MAX_DIFF_NS,
+) -> Rpe:
+    """The :class:`Rpe` of ``est`` against ``truth`` (module docstring). :class:`ModelError`
+    when no pair of associated poses is ``delta_m`` of true path apart."""
+    if not (math.isfinite(delta_m) and delta_m > 0):
+        raise ModelError(f"RPE delta must be finite and > 0 m, got {delta_m}")
+    i_est, i_ref = associate_by_time(est.stamps_ns, truth.stamps_ns, max_diff_ns)
+    p, q = est.poses[i_est], truth.poses[i_ref]
+    pairs = path_pairs(q[:, :2], delta_m) if i_est.size else []
+    if not pairs:
+        raise ModelError(f"no two associated poses are {delta_m} m of true path apart")
+    i, j = (np.array(v, dtype=np.intp) for v in zip(*pairs))
+    e = _relative(_relative(q[i], q[j]), _relative(p[i], p[j]))
+    trans = np.hypot(e[:, 0], e[:, 1])
+    rot = np.abs(np.asarray(e[:, 2]))
+    return Rpe(
+        delta_m=float(delta_m), trans_rmse_m=float(np.sqrt(np.mean(trans**2))),
+        trans_mean_m=float(np.mean(trans)), trans_median_m=float(np.median(trans)),
+        trans_max_m=float(np.max(trans)), rot_rmse_rad=float(np.sqrt(np.mean(rot**2))),
+        rot_mean_rad=float(np.mean(rot)), rot_max_rad=float(np.max(rot)), n=len(pairs),
         unmatched=int(len(est) - i_est.size),
     )

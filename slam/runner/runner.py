@@ -749,7 +749,7 @@ class SlamRunner:
         if not confirmed_at_once:
             self.counts["tentative_created"] += len(new_slots)
         ids_of = self.book.ids
-        pairs_out = [(i, int(ids_of[j])) for i, j in final.pairs]
+        pairs_out = [(i, int(ids_of[j])) for i, j in pairs]  # each observation of a group
         pairs_out += [(i, int(ids_of[head_slot[h]])) for i, h in sorted(followers.items())]
         decision = Decision(
             index=k, stamp_ns=last.stamp_ns, sets=tuple(p.index for p in pending),

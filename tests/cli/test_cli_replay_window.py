@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from hil.cli import main
 from hil.commands.replay import replay
 from hil.pipeline.slam_stage import parse_window, window_spec
+from hil.slam_eval import confusion
 from logs import read_messages
 from slam.evaluation.experiment import CAMERA_WINDOW
 from slam.runner import Window, WindowSettingsError
@@ -62,6 +63,10 @@ def test_a_window_decision_spans_several_sets(
     assert a["fp"] == 0 and a["false_new"] == 0
     assert a["discarded"] == 1
     assert a["tp"] + a["tn"] + a["discarded"] == res["stream"]["observations"]
+    # the confusion table over the window's observations (their true ids in obs_refs order)
+    assert set(res["_window_true_ids"]) == {d.index for d in log.decisions}
+    conf = confusion(log, res["_window_true_ids"])
+    assert all(t == o for t, o in conf) and sum(conf.values()) == a["tp"]
     assert res["window"]["seconds"] == 1 and res["window"]["compensation"] == compensation
     assert res["window"]["spec"] == f"seconds=1.0/{compensation}"
     # the output: one decision per window written during the stream (the last one, closed by
