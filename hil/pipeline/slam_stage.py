@@ -198,8 +198,9 @@ class SlamStage:
         #: the observation sets given to the runner and not yet decided (windows), by index
         self._sets: dict[int, ObservationSet] = {}
         self._n_sets = 0
-        #: per window decision (by index): the true id of each of its observations, in the
-        #: order of ``Decision.obs_refs`` (``pairs``/``new`` index them), None without ids
+        #: per windowed decision (``Decision.windowed``, by index): the true id of each of its
+        #: observations, in the order of ``Decision.obs_refs`` (``pairs``/``new`` index them),
+        #: None without ids
         self.window_true_ids: dict[int, tuple[int, ...] | None] = {}
 
     # ------------------------------------------------------------------ input
@@ -334,10 +335,12 @@ class SlamStage:
         ekf = runner.ekf
         slots = runner.book.confirmed_slots()
         covs = np.array([ekf.landmark_cov(int(j)) for j in slots]).reshape(-1, 2, 2)
-        if self.options.window is not None:
+        if d.windowed:
             z, noise, true_ids = self._window_observations(d)
             pairs, new, discarded = list(d.pairs), list(d.new), list(d.discarded)
         else:
+            for i in d.sets:  # a window of one set (no motion since): decided as one scan
+                self._sets.pop(i, None)
             # observations as written (moving ones left out): their index in the scan
             at = {i: k for k, (_, i) in enumerate(d.obs_refs)}
             z, noise, true_ids = d.scan.z, d.scan.noise_cov, d.scan.true_ids
@@ -353,7 +356,7 @@ class SlamStage:
         )
         self.writer.write_nis(d.stamp_ns, ekf.last_update if d.joint_dof else None,
                               [lid for _, lid in d.pairs])
-        if pixels is not None and self.options.window is None:
+        if pixels is not None and not d.windowed:
             self.writer.write_detections(d.stamp_ns, pixels, decision_outcomes(d, len(pixels)),
                                          _set_true_ids(d))
             self.detections_drawn += 1
@@ -392,8 +395,9 @@ class SlamStage:
         self._add("ekf", t0)
         if self.options.window is not None:  # the windows decided at the end of the stream
             for d in log.decisions:
-                if d.index not in self.window_true_ids:
+                if d.windowed and d.index not in self.window_true_ids:
                     self._window_observations(d)
+            self._sets.clear()
         last = self._last_decision
         if last is not None:
             t0 = _clock()

@@ -140,6 +140,9 @@ class Decision:
     time_s: float = 0.0
     #: measured time of the update of a window decision (the clones' update), else 0
     update_time_s: float = 0.0
+    #: True for a decision over a window (``_decide_window``): then ``pairs`` / ``new`` /
+    #: ``discarded`` index ``obs_refs`` (the window's observations), not one set
+    windowed: bool = False
 
     @property
     def n_predicted(self) -> int:
@@ -759,7 +762,7 @@ class SlamRunner:
             pose_cov=ekf.pose_cov.copy(), pair_nis=pair_nis, joint_nis=joint_nis,
             joint_dof=2 * (len(pairs) if clone else len(final.pairs)), true_pose=last.true_pose,
             outcomes=outcomes, tentative_pairs=tentative_pairs, time_s=float(elapsed),
-            update_time_s=float(update_s),
+            update_time_s=float(update_s), windowed=True,
         )
         if self.management is not None:
             self._views = views

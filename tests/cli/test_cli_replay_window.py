@@ -117,3 +117,27 @@ def test_cli_window_report_and_bad_values(
         main(["replay", str(loop), "-o", str(tmp_path / "c.mcap"), "--window", "points=4",
               "--window-compensation", "both"])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("method", ["nn+window", "lsda+window"])
+def test_mrclam_windowed_variants_with_moving_observations(
+    method: str, shared_data: Path, tmp_path: Path
+) -> None:
+    """On MRCLAM the other robots' observations are moving (left out): a window of one set with
+    no motion since is decided as one scan (its pairs index the set), a real window's pairs
+    index its observations; the confusion table counts every right pairing either way."""
+    from hil.slam_eval import METHOD_VARIANTS, run_method
+    from hil_mocks.datasets import mrclam
+
+    log = tmp_path / "r.mcap"
+    mrclam.import_mrclam(shared_data / "mrclam" / "Dataset6", 1, log, skip_bad_lines=True,
+                         duration_s=120.0)
+    run = run_method(log, tmp_path / "out.mcap", method, {})
+    assert run.results["window"]["points"] == 4
+    assert METHOD_VARIANTS[method].replay_options["window"] == "points=4"
+    assert (run.results["associator_options"] == {"single_pair": True}) == (method ==
+                                                                             "lsda+window")
+    assert run.row["excluded_moving"] > 0
+    diag = sum(n for (t, o), n in run.series["confusion"].items() if t == o)
+    off = sum(n for (t, o), n in run.series["confusion"].items() if t != o and o >= 0)
+    assert diag == run.row["tp"] and off == run.row["fp"]
