@@ -141,3 +141,34 @@ def test_mrclam_windowed_variants_with_moving_observations(
     diag = sum(n for (t, o), n in run.series["confusion"].items() if t == o)
     off = sum(n for (t, o), n in run.series["confusion"].items() if t != o and o >= 0)
     assert diag == run.row["tp"] and off == run.row["fp"]
+
+
+def test_a_window_of_one_set_keeps_the_set_indices(loop: Path, tmp_path: Path) -> None:
+    """Each set with a moving observation first: with ``points=1`` a set with a landmark is
+    decided at once (no motion since), as one scan whose pairs index the set (the moving
+    observation left out): the output and the confusion table count every pairing right."""
+    from logs import Recorder
+    from logs.schemas import LandmarkObservation, LandmarkObservations
+
+    moving = tmp_path / "moving.mcap"
+    with Recorder(moving, mode="offline") as rec:
+        for r in read_messages([loop]):
+            msg = r.decode()
+            if r.topic == "/perception/landmarks":
+                first = LandmarkObservation(range_m=2.0, bearing_rad=0.0, moving=True,
+                                            covariance=msg.observations[0].covariance
+                                            if msg.observations else (0.01, 0.0, 0.0, 0.01))
+                msg = LandmarkObservations(stamp_ns=msg.stamp_ns,
+                                           observations=(first, *msg.observations))
+            rec.write(r.topic, msg, log_time_ns=r.log_time_ns)
+    out = tmp_path / "out.mcap"
+    res = replay(moving, out, da="known", max_range_m=8.0, fov_deg=120.0, window="points=1")
+    log, a = res["_log"], res["_score"].association
+    # a set of only the moving observation waits for the next one (a window of two sets)
+    kinds = {d.windowed for d in log.decisions}
+    assert kinds == {True, False} and log.counts["excluded_moving"] == SETS
+    assert a["fp"] == 0 and a["false_new"] == 0 and a["discarded"] == 0
+    conf = confusion(log, res["_window_true_ids"])
+    assert all(t == o for t, o in conf) and sum(conf.values()) == a["tp"] == 297
+    assoc = [r.decode() for r in read_messages([out], topics=["/slam/associations"])]
+    assert sum(len(x.pairs) for x in assoc) == a["tp"]
