@@ -426,7 +426,9 @@ def _finite(obj: Any) -> Any:
 def _dask_client(workers: int, scheduler: str | None, connect_timeout_s: float
                  ) -> Iterator[Any]:
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
+
+    from hil.dask_local import local_cluster
 
     dlog = logging.getLogger("distributed")
     if logging.getLogger().getEffectiveLevel() > logging.INFO:
@@ -439,8 +441,7 @@ def _dask_client(workers: int, scheduler: str | None, connect_timeout_s: float
             # a task's exception is reported per log: the workers' "Compute Failed" logging
             # (level ERROR) only with -v
             quiet = logging.ERROR if dlog.isEnabledFor(logging.INFO) else logging.CRITICAL
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=quiet)
+            cluster = local_cluster(workers, silence_logs=quiet)
             client = Client(cluster)
         try:
             yield client

@@ -330,7 +330,9 @@ def _run_local(
 def _run_dask(
     world: World, cfg: PaperConfig, progress: Progress
 ) -> tuple[list[RunResult], Parallelism]:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
+
+    from hil.dask_local import local_cluster
 
     dlog = logging.getLogger("distributed")
     if logging.getLogger().getEffectiveLevel() > logging.INFO:
@@ -339,13 +341,7 @@ def _run_dask(
         client = Client(cfg.scheduler)
         cluster = None
     else:
-        cluster = LocalCluster(
-            n_workers=cfg.workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            silence_logs=logging.ERROR,
-        )
+        cluster = local_cluster(cfg.workers, silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
         workers = client.scheduler_info().get("workers", {})

@@ -38,6 +38,7 @@ from hil_base.clock import Clock, SystemClock
 from hil_base.ratelimit import RateLimitedLog
 from hil_mocks.sim.rig import SimRig
 from logs import Recorder
+from logs.recorder import MessageListener
 from logs.taps import RecorderTap
 
 LOG = logging.getLogger(__name__)
@@ -152,6 +153,9 @@ class RecordSession:
         self.devices: dict[str, Device] = {}
         self._write_log = RateLimitedLog(LOG, WRITE_ERROR_LOG_INTERVAL_S)
         self._closed = False
+        #: called with every message the recorder writes (:meth:`logs.Recorder.add_listener`;
+        #: ``--live-view``: :class:`hil.live_view.FoxgloveLiveView`)
+        self.message_listeners: list[MessageListener] = []
 
     def device(self, health_key: str) -> Device | None:
         return self.devices.get(health_key)
@@ -177,6 +181,8 @@ class RecordSession:
                 kind.attach_simulator(self.rig)
         self.out_path.parent.mkdir(parents=True, exist_ok=True)
         self.recorder = Recorder(self.out_path, overwrite=True, metadata=self.metadata or None)
+        for listener in self.message_listeners:
+            self.recorder.add_listener(listener)
         self.tap = RecorderTap(self.recorder, clock=self.clock)
         ctx = DeviceContext(clock=self.clock, tap=self.tap, publish=self.publish, rig=self.rig)
         for kind in self.kinds:

@@ -74,6 +74,10 @@ class _Encoded:
     schema_data: bytes
 
 
+#: ``(topic, schema_name, schema_data, data, log_time_ns)`` (:meth:`Recorder.add_listener`)
+MessageListener = Callable[[str, str, bytes, bytes, int], None]
+
+
 class Recorder:
     """Record messages to MCAP. A context manager; ``close()`` is idempotent.
 
@@ -143,6 +147,9 @@ class Recorder:
         self._wake = threading.Condition(self._lock)
         self._io_lock = threading.Lock()  # held while fsync runs or a file is closed
         self._encodings: dict[type, _Encoded] = {}
+        self._listeners: list[MessageListener] = []
+        #: exceptions raised by listeners (counted, never raised into ``write``)
+        self.listener_errors = 0
         self._topic_schema: dict[str, str] = {}
         self._sequence: dict[str, int] = {}
         self.paths: list[Path] = []
@@ -249,6 +256,18 @@ class Recorder:
             if self._live and self._unsynced_since is None:
                 self._unsynced_since = self._clock()
                 self._wake.notify()
+        for listener in self._listeners:
+            try:
+                listener(topic, schema_name, schema_data, data, log_time_ns)
+            except Exception:
+                self.listener_errors += 1
+
+    def add_listener(self, listener: MessageListener) -> None:
+        """Call ``listener(topic, schema_name, schema_data, data, log_time_ns)`` after each
+        message written (``data``: the bytes written, ``schema_data``: its protobuf file
+        descriptor set), from the writing thread; an exception it raises is counted in
+        :attr:`listener_errors`, never raised into :meth:`write`."""
+        self._listeners.append(listener)
 
     def _register(self, topic: str, schema_name: str, schema_data: bytes) -> int:
         writer = self._writer

@@ -9,16 +9,15 @@ recording ends cleanly: the duration is reached, Ctrl-C (exit 0), SIGTERM (exit 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hil.argtypes import positive_seconds
-from hil.config import ConfigFileError, load_config
-from hil.outputs import add_force_argument, check_live_output, commit
+from hil.commands._live import check_duration, run_live, session_loop
+from hil.config import load_config
+from hil.live_view import add_live_view_argument, open_live_view
+from hil.outputs import add_force_argument, check_live_output
 
 if TYPE_CHECKING:
     from hil.runtime import RecordSession
@@ -33,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("-o", "--out", required=True, help="output .mcap file")
     p.add_argument("--duration", type=positive_seconds, default=None,
                    help="seconds to record (default: the config's, else until Ctrl-C)")
+    add_live_view_argument(p)
     add_force_argument(p, help="replace OUT (and a leftover OUT.part of a killed recording)")
     p.set_defaults(func=run)
 
@@ -49,92 +49,42 @@ def _progress(session: RecordSession, elapsed_s: float, duration_s: float | None
             f"chunks {tap.get('chunks', 0)}  {counts}  faults {faults}")
 
 
-def record_loop(
-    session: RecordSession,
-    duration_s: float | None,
-    *,
-    diagnostics_interval_s: float,
-    progress_interval_s: float,
-    on_progress: Callable[[float], None],
-    monotonic: Callable[[], float] = time.monotonic,
-    sleep: Callable[[float], None] = time.sleep,
-) -> None:
-    """Until ``duration_s`` (None: until interrupted): ``on_progress(elapsed_s)`` every
-    ``progress_interval_s`` from the start, ``session.write_diagnostics()`` every
-    ``diagnostics_interval_s`` after it, each on its own fixed-rate schedule (a late tick does
-    not shift the next ones; ticks missed while stalled are skipped, not bunched)."""
-    start = monotonic()
-    next_progress = start
-    next_diag = start + diagnostics_interval_s
-    end = None if duration_s is None else start + duration_s
-    while True:
-        now = monotonic()
-        if end is not None and now >= end:
-            return
-        if now >= next_progress:
-            on_progress(now - start)
-            next_progress = _next_tick(next_progress, progress_interval_s, now)
-        if now >= next_diag:
-            session.write_diagnostics()
-            next_diag = _next_tick(next_diag, diagnostics_interval_s, now)
-        wake = min(next_progress, next_diag) if end is None else min(next_progress, next_diag,
-                                                                      end)
-        sleep(max(0.0, wake - monotonic()))
-
-
-def _next_tick(tick: float, interval: float, now: float) -> float:
-    tick += interval
-    if tick <= now:  # stalled past whole intervals: resume on the schedule, skip the missed
-        tick += ((now - tick) // interval + 1) * interval
-    return tick
+#: the loop (kept under this name: tests drive it with a fake clock)
+record_loop = session_loop
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.runtime import RecordPlan, RecordSession
-    from hil.signals import StopSignal, shielded
 
     out = Path(args.out)
     part = check_live_output(out, force=args.force, inputs=[args.config])
     plan = RecordPlan.from_config(load_config(args.config))
-    duration = args.duration if args.duration is not None else plan.duration_s
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ConfigFileError(f"duration must be a finite number > 0 s, got {duration}")
-    tty = sys.stderr.isatty()
-    interrupted: KeyboardInterrupt | None = None
-    started = False
+    duration = check_duration(args.duration if args.duration is not None else plan.duration_s)
+    view = open_live_view(args.live_view, name="hil record")
     try:
-        with RecordSession(plan, part) as session:
-            started = True
-            start = time.monotonic()
+        if view is not None:
+            print(f"hil record: live view on {view.url} (Foxglove: Open connection, Foxglove "
+                  "WebSocket)", file=sys.stderr, flush=True)
 
-            def show(elapsed_s: float) -> None:
-                line = _progress(session, elapsed_s, duration)
-                print(("\r" + line) if tty else line, end="" if tty else "\n",
-                      file=sys.stderr, flush=True)
+        def open_session() -> RecordSession:
+            session = RecordSession(plan, part)
+            if view is not None:
+                session.message_listeners.append(view.publish)
+            return session
 
-            try:
-                record_loop(session, duration,
-                            diagnostics_interval_s=plan.diagnostics_interval_s,
-                            progress_interval_s=plan.progress_interval_s, on_progress=show)
-            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP (hil.signals)
-                interrupted = exc
-            with shielded():  # a second signal must not cut the log short
-                final = _progress(session, time.monotonic() - start, duration)
-                session.close()
-    except BaseException:
-        if not started:  # failed while opening: nothing was recorded
-            part.unlink(missing_ok=True)
-        raise
-    commit(part, out, force=args.force)
-    if tty:
-        print(file=sys.stderr)
-    c = session.counts
-    written = ", ".join(f"{n} {label.replace('_', ' ')}" for label, n in c.items())
-    how = ""
-    if interrupted is not None:
-        by = interrupted.name if isinstance(interrupted, StopSignal) else "Ctrl-C"
-        how = f" - stopped by {by}, log complete"
-    print(f"{final}\nhil record: wrote {out} ({written}){how}")
-    if isinstance(interrupted, StopSignal):
-        return interrupted.exit_code
-    return 0
+        done = run_live(open_session, part, out, force=args.force, duration_s=duration,
+                        diagnostics_interval_s=plan.diagnostics_interval_s,
+                        progress_interval_s=plan.progress_interval_s,
+                        progress=lambda session, elapsed_s: _progress(session, elapsed_s,
+                                                                      duration))
+    finally:
+        if view is not None:
+            view.close()
+    written = ", ".join(f"{n} {label.replace('_', ' ')}"
+                        for label, n in done.session.counts.items())
+    print(f"{done.final}\nhil record: wrote {out} ({written}){done.how()}")
+    if view is not None:
+        r = view.report()
+        print(f"hil record: live view {r['url']}: {r['messages']} messages on "
+              f"{r['channels']} topics sent, {r['errors']} failed")
+    return done.exit_code()

@@ -12,15 +12,15 @@ run goes on.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hil.argtypes import positive_seconds
-from hil.config import ConfigFileError, load_config
-from hil.outputs import add_force_argument, check_live_output, commit
+from hil.commands._live import check_duration, run_live
+from hil.config import load_config
+from hil.live_view import add_live_view_argument, open_live_view
+from hil.outputs import add_force_argument, check_live_output
 
 if TYPE_CHECKING:
     from hil.pipeline.live import LiveSession
@@ -43,6 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                    help="seconds to run (default: the config's [record] duration_s, else "
                    "until Ctrl-C)")
+    add_live_view_argument(p)
     add_force_argument(p, help="replace OUT (and a leftover OUT.part of a killed run)")
     p.set_defaults(func=run)
 
@@ -71,82 +72,45 @@ def _progress(session: LiveSession, elapsed_s: float, duration_s: float | None) 
             f"{c.get('decisions', 0)}  landmarks {c.get('landmarks', 0)}  devices lost {lost}")
 
 
-def run_loop(session: LiveSession, duration_s: float | None, *, diagnostics_interval_s: float,
-             progress_interval_s: float, show: Any) -> None:
-    from hil.commands.record import _next_tick
-
-    start = time.monotonic()
-    next_progress, next_diag = start, start + diagnostics_interval_s
-    end = None if duration_s is None else start + duration_s
-    while True:
-        now = time.monotonic()
-        if end is not None and now >= end:
-            return
-        session.tick()
-        if now >= next_progress:
-            show(now - start)
-            next_progress = _next_tick(next_progress, progress_interval_s, now)
-        if now >= next_diag:
-            session.write_diagnostics()
-            next_diag = _next_tick(next_diag, diagnostics_interval_s, now)
-        wake = min(next_progress, next_diag, now + TICK_S)
-        if end is not None:
-            wake = min(wake, end)
-        time.sleep(max(0.0, wake - time.monotonic()))
-
-
 def run(args: argparse.Namespace) -> int:
     from hil.pipeline.live import LiveSession, RunPlan
-    from hil.signals import StopSignal, shielded
 
     out = Path(args.out)
     part = check_live_output(out, force=args.force, inputs=[args.config])
     plan = RunPlan.from_config(load_config(args.config))
-    duration = args.duration if args.duration is not None else plan.record.duration_s
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ConfigFileError(f"duration must be a finite number > 0 s, got {duration}")
-    tty = sys.stderr.isatty()
-    interrupted: KeyboardInterrupt | None = None
-    started = False
+    duration = check_duration(
+        args.duration if args.duration is not None else plan.record.duration_s)
+    view = open_live_view(args.live_view, name="hil run")
     try:
-        with LiveSession(plan, part) as session:
-            started = True
-            start = time.monotonic()
+        if view is not None:
+            print(f"hil run: live view on {view.url} (Foxglove: Open connection, Foxglove "
+                  "WebSocket)", file=sys.stderr, flush=True)
 
-            def show(elapsed_s: float) -> None:
-                line = _progress(session, elapsed_s, duration)
-                print(("\r" + line) if tty else line, end="" if tty else "\n",
-                      file=sys.stderr, flush=True)
+        def open_session() -> LiveSession:
+            session = LiveSession(plan, part)
+            if view is not None:
+                session.message_listeners.append(view.publish)
+            return session
 
-            try:
-                run_loop(session, duration,
-                         diagnostics_interval_s=plan.record.diagnostics_interval_s,
-                         progress_interval_s=plan.record.progress_interval_s, show=show)
-            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP (hil.signals)
-                interrupted = exc
-            with shielded():  # a second signal must not cut the log short
-                elapsed = time.monotonic() - start
-                session.close()
-                final = _progress(session, elapsed, duration)
-    except BaseException:
-        if not started:  # failed while opening: nothing was recorded
-            part.unlink(missing_ok=True)
-        raise
-    commit(part, out, force=args.force)
-    if tty:
-        print(file=sys.stderr)
-    print(final)
-    for line in summary_lines(session):
+        done = run_live(open_session, part, out, force=args.force, duration_s=duration,
+                        diagnostics_interval_s=plan.record.diagnostics_interval_s,
+                        progress_interval_s=plan.record.progress_interval_s,
+                        progress=lambda session, elapsed_s: _progress(session, elapsed_s,
+                                                                      duration),
+                        tick_s=TICK_S)
+    finally:
+        if view is not None:
+            view.close()
+    print(done.final)
+    for line in summary_lines(done.session):
         print(line)
-    how = ""
-    if interrupted is not None:
-        by = interrupted.name if isinstance(interrupted, StopSignal) else "Ctrl-C"
-        how = f" - stopped by {by}, log complete"
-    print(f"hil run: wrote {out}{how}")
+    if view is not None:
+        r = view.report()
+        print(f"hil run: live view {r['url']}: {r['messages']} messages on {r['channels']} "
+              f"topics sent, {r['errors']} failed")
+    print(f"hil run: wrote {out}{done.how()}")
     sys.stdout.flush()
-    if isinstance(interrupted, StopSignal):
-        return interrupted.exit_code
-    return 0
+    return done.exit_code()
 
 
 def summary_lines(session: LiveSession) -> list[str]:

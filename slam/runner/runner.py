@@ -573,15 +573,7 @@ class SlamRunner:
                 self.scorer.commit_new(scan.true_ids, final)
             else:
                 self.scorer.commit_owners([-1] * len(final.new))
-            confirmed_at_once = self.management is None or self.management.confirm_hits == 1
-            new_ids = self.book.add(len(new_slots), k, confirmed_at_once).tolist()
-            on_applied = getattr(self.associator, "on_applied", None)
-            if on_applied is not None:
-                on_applied(scan, result, self._slots_of_new(result, final, new_slots))
-            self.counts["observations"] += scan.size
-            self.counts["excluded_moving"] += excluded
-            if not confirmed_at_once:
-                self.counts["tentative_created"] += len(new_slots)
+            new_ids = self._register_new(scan, result, final, new_slots, k, scan.size, excluded)
             # ids before management renumbers the slots
             pairs_out = [(refs[i][1], int(self.book.ids[j])) for i, j in final.pairs]
             decision = Decision(
@@ -593,20 +585,10 @@ class SlamRunner:
                 joint_nis=joint_nis, joint_dof=2 * len(final.pairs), true_pose=obs.true_pose,
                 outcomes=outcomes, tentative_pairs=tentative_pairs, time_s=float(elapsed),
             )
-            if self.management is not None:
-                self._manage(decision, paired_slots)
-                decision.pose = ekf.pose.copy()
-                decision.pose_cov = ekf.pose_cov.copy()
+            self._manage_decision(decision, paired_slots)
         finally:
             ekf.observation = self.observation
-        self._n_decisions = k + 1
-        if self.keep_decisions:
-            self.decisions.append(decision)
-        if self.on_decision is not None:
-            self.on_decision(decision, ekf)
-        if self._n_decisions % self.full_check_every == 0:
-            ekf.check_covariance()
-        return decision
+        return self._close_decision(decision)
 
     def _decide_window(self, pending: list[PendingSet]) -> Decision:
         """One decision over the window's sets (slam/runner/window.py): the associator sees
@@ -740,17 +722,9 @@ class SlamRunner:
             self.counts["window_grouped_wrong"] = self.counts.get("window_grouped_wrong", 0) + wrong
         else:
             self.scorer.commit_owners([-1] * len(heads))
-        confirmed_at_once = self.management is None or self.management.confirm_hits == 1
-        new_ids = self.book.add(len(new_slots), k, confirmed_at_once).tolist()
-        on_applied = getattr(self.associator, "on_applied", None)
-        if on_applied is not None:
-            on_applied(scan, result, self._slots_of_new(result, final, new_slots))
-        self.counts["observations"] += m
-        self.counts["excluded_moving"] += excluded
+        new_ids = self._register_new(scan, result, final, new_slots, k, m, excluded)
         self.counts["window_followers"] = self.counts.get("window_followers", 0) + len(followers)
         self.counts["window_points"] = self.counts.get("window_points", 0) + len(groups)
-        if not confirmed_at_once:
-            self.counts["tentative_created"] += len(new_slots)
         ids_of = self.book.ids
         pairs_out = [(i, int(ids_of[j])) for i, j in pairs]  # each observation of a group
         pairs_out += [(i, int(ids_of[head_slot[h]])) for i, h in sorted(followers.items())]
@@ -768,18 +742,47 @@ class SlamRunner:
             self._views = views
             try:
                 followed = [head_slot[h] for h in followers.values()]
-                self._manage(decision, np.array(sorted(set(paired + followed)), dtype=np.intp))
+                self._manage_decision(
+                    decision, np.array(sorted(set(paired + followed)), dtype=np.intp))
             finally:
                 self._views = []
-            decision.pose = ekf.pose.copy()
-            decision.pose_cov = ekf.pose_cov.copy()
-        self._n_decisions = k + 1
+        return self._close_decision(decision)
+
+    def _register_new(self, scan: Scan, result: AssociationResult, final: AssociationResult,
+                      new_slots: list[int], k: int, n_observations: int,
+                      excluded: int) -> list[int]:
+        """The book entries of the landmarks decision ``k`` added (confirmed at once without
+        management), the associator told where its new observations went, the counts; the new
+        landmarks' ids."""
+        confirmed_at_once = self.management is None or self.management.confirm_hits == 1
+        new_ids: list[int] = self.book.add(len(new_slots), k, confirmed_at_once).tolist()
+        on_applied = getattr(self.associator, "on_applied", None)
+        if on_applied is not None:
+            on_applied(scan, result, self._slots_of_new(result, final, new_slots))
+        self.counts["observations"] += n_observations
+        self.counts["excluded_moving"] += excluded
+        if not confirmed_at_once:
+            self.counts["tentative_created"] += len(new_slots)
+        return new_ids
+
+    def _manage_decision(self, decision: Decision, updated_slots: np.ndarray) -> None:
+        """Landmark management after ``decision`` (none without it); the decision's pose is
+        the one after it."""
+        if self.management is None:
+            return
+        self._manage(decision, updated_slots)
+        decision.pose = self.ekf.pose.copy()
+        decision.pose_cov = self.ekf.pose_cov.copy()
+
+    def _close_decision(self, decision: Decision) -> Decision:
+        """Count, keep and hand out ``decision``; the periodic full covariance check."""
+        self._n_decisions = decision.index + 1
         if self.keep_decisions:
             self.decisions.append(decision)
         if self.on_decision is not None:
-            self.on_decision(decision, ekf)
+            self.on_decision(decision, self.ekf)
         if self._n_decisions % self.full_check_every == 0:
-            ekf.check_covariance()
+            self.ekf.check_covariance()
         return decision
 
     @staticmethod

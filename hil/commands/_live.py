@@ -1,0 +1,162 @@
+"""The skeleton ``hil record`` and ``hil run`` share: a session on ``OUT.part``, a fixed-rate
+loop (progress, diagnostics, an optional tick), Ctrl-C / SIGTERM / SIGHUP ending it cleanly, a
+shielded close, then the rename to ``OUT`` (:mod:`hil.outputs`).
+
+A session is a context manager with ``write_diagnostics()`` and ``close()``; ``tick()`` is
+called every ``tick_s`` when given (``hil run``: the head's sweep and the device watch).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from hil.config import ConfigFileError
+from hil.outputs import commit
+
+
+class LiveSession(Protocol):
+    def write_diagnostics(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def check_duration(duration_s: float | None) -> float | None:
+    """``duration_s`` if None or a finite number > 0; else :class:`ConfigFileError`."""
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigFileError(f"duration must be a finite number > 0 s, got {duration_s}")
+    return duration_s
+
+
+def next_tick(tick: float, interval: float, now: float) -> float:
+    """The next tick of a fixed-rate schedule after ``tick``; ticks missed while stalled are
+    skipped (resumed on the schedule), not bunched."""
+    tick += interval
+    if tick <= now:
+        tick += ((now - tick) // interval + 1) * interval
+    return tick
+
+
+def session_loop(
+    session: LiveSession,
+    duration_s: float | None,
+    *,
+    diagnostics_interval_s: float,
+    progress_interval_s: float,
+    on_progress: Callable[[float], None],
+    tick: Callable[[], None] | None = None,
+    tick_s: float = 0.01,
+    monotonic: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> None:
+    """Until ``duration_s`` (None: until interrupted): ``tick()`` every pass (at most
+    ``tick_s`` apart) when given, ``on_progress(elapsed_s)`` every ``progress_interval_s`` from
+    the start, ``session.write_diagnostics()`` every ``diagnostics_interval_s`` after it, each
+    on its own fixed-rate schedule (a late tick does not shift the next ones)."""
+    start = monotonic()
+    next_progress = start
+    next_diag = start + diagnostics_interval_s
+    end = None if duration_s is None else start + duration_s
+    while True:
+        now = monotonic()
+        if end is not None and now >= end:
+            return
+        if tick is not None:
+            tick()
+        if now >= next_progress:
+            on_progress(now - start)
+            next_progress = next_tick(next_progress, progress_interval_s, now)
+        if now >= next_diag:
+            session.write_diagnostics()
+            next_diag = next_tick(next_diag, diagnostics_interval_s, now)
+        wake = min(next_progress, next_diag)
+        if tick is not None:
+            wake = min(wake, now + tick_s)
+        if end is not None:
+            wake = min(wake, end)
+        sleep(max(0.0, wake - monotonic()))
+
+
+@dataclass
+class LiveOutcome:
+    """What :func:`run_live` returns: the closed session, the last progress line and the
+    interrupt that ended it (None: the duration)."""
+
+    session: Any
+    final: str
+    interrupted: KeyboardInterrupt | None
+
+    def how(self) -> str:
+        """`` - stopped by SIGTERM, log complete`` or empty."""
+        from hil.signals import StopSignal
+
+        if self.interrupted is None:
+            return ""
+        by = self.interrupted.name if isinstance(self.interrupted, StopSignal) else "Ctrl-C"
+        return f" - stopped by {by}, log complete"
+
+    def exit_code(self) -> int:
+        from hil.signals import StopSignal
+
+        if isinstance(self.interrupted, StopSignal):
+            return self.interrupted.exit_code
+        return 0
+
+
+def run_live(
+    open_session: Callable[[], AbstractContextManager[Any]],
+    part: Path,
+    out: Path,
+    *,
+    force: bool,
+    duration_s: float | None,
+    diagnostics_interval_s: float,
+    progress_interval_s: float,
+    progress: Callable[[Any, float], str],
+    tick_s: float | None = None,
+) -> LiveOutcome:
+    """Open the session (writing ``part``), loop (:func:`session_loop`; ``tick_s`` given:
+    ``session.tick()`` that often), show ``progress(session, elapsed_s)`` on stderr (one line
+    rewritten on a terminal), close it shielded from a second signal, rename ``part`` to
+    ``out``. A session that fails to open leaves no ``part``."""
+    from hil.signals import shielded
+
+    tty = sys.stderr.isatty()
+    interrupted: KeyboardInterrupt | None = None
+    started = False
+    try:
+        with open_session() as session:
+            started = True
+            start = time.monotonic()
+
+            def show(elapsed_s: float) -> None:
+                line = progress(session, elapsed_s)
+                print(("\r" + line) if tty else line, end="" if tty else "\n",
+                      file=sys.stderr, flush=True)
+
+            try:
+                session_loop(session, duration_s,
+                             diagnostics_interval_s=diagnostics_interval_s,
+                             progress_interval_s=progress_interval_s, on_progress=show,
+                             tick=session.tick if tick_s is not None else None,
+                             tick_s=tick_s if tick_s is not None else 0.01)
+            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP (hil.signals)
+                interrupted = exc
+            with shielded():  # a second signal must not cut the log short
+                elapsed = time.monotonic() - start
+                session.close()
+                final = progress(session, elapsed)
+    except BaseException:
+        if not started:  # failed while opening: nothing was recorded
+            part.unlink(missing_ok=True)
+        raise
+    commit(part, out, force=force)
+    if tty:
+        print(file=sys.stderr)
+    return LiveOutcome(session, final, interrupted)
