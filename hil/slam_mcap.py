@@ -20,6 +20,7 @@ Times are the scan times in integer ns from the run's start stamp. Only the run'
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections import deque
@@ -35,7 +36,6 @@ from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
-from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
@@ -59,7 +59,8 @@ from logs.schemas import (
     SlamNis,
 )
 from slam.ekf import UpdateInnovation
-from slam.evaluation.consistency import DEFAULT_WINDOW_S, nis_bounds
+from slam.evaluation.consistency import DEFAULT_WINDOW_S
+from slam.evaluation.consistency import nis_bounds as _nis_bounds
 
 MAP_FRAME = "map"
 ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
@@ -76,6 +77,14 @@ DETECTION_COLORS = {
 
 #: the window of /slam/nis's windowed NIS
 NIS_WINDOW_S = DEFAULT_WINDOW_S
+
+
+@functools.lru_cache(maxsize=4096)
+def nis_bounds(dof: int, gate: float | None = None) -> tuple[float, float]:
+    """:func:`slam.evaluation.consistency.nis_bounds` of an integer ``dof``, remembered (the
+    same few values come back at every scan; each costs two gamma quantiles)."""
+    lo, hi = _nis_bounds(dof, gate=gate)
+    return float(lo), float(hi)
 
 
 def _opt(v: float) -> float | None:
@@ -157,6 +166,12 @@ class SlamRunWriter:
     nis_gate: float | None = None
     jacobians: str = ""
     _window: deque[tuple[int, float, int]] = field(default_factory=deque)
+    #: the map and path messages, kept and appended to: each holds the whole path, and
+    #: building (or copying) it every time was most of the writer's time; the bytes written
+    #: are those of messages built afresh (protobuf writes fields in number order)
+    _map_msg: SceneUpdate | None = None
+    _path_msg: PosesInFrame | None = None
+    _path_n: int = 0
 
     def write_nis(self, t_ns: int, stats: UpdateInnovation | None,
                   landmark_ids: list[int]) -> None:
@@ -255,21 +270,39 @@ class SlamRunWriter:
         rec = self.recorder
         spheres = ellipse_spheres(np.asarray(landmarks_xy).reshape(-1, 2), landmark_covs,
                                   ESTIMATE_COLOR)
-        path = LinePrimitive(type=LinePrimitive.Type.LINE_STRIP, thickness=0.2,
-                             scale_invariant=False, color=ESTIMATE_COLOR,
-                             points=[Point3(x=px, y=py, z=0.0) for px, py in self.path_xy])
-        entity = SceneEntity(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, id="estimate",
-                             spheres=spheres, lines=[path])
-        rec.write("/slam/map", SceneUpdate(entities=[entity]), log_time_ns=t_ns)
+        update, poses = self._sync_path()
+        entity = update.entities[0]
+        entity.timestamp.CopyFrom(_stamp(t_ns))
+        del entity.spheres[:]
+        entity.spheres.extend(spheres)
+        rec.write("/slam/map", update, log_time_ns=t_ns)
         if not self.points:
             return
         ids = list(landmark_ids) if landmark_ids is not None else list(range(len(spheres)))
         rec.write("/slam/landmark_points", landmark_cloud(t_ns, landmarks_xy, ids),
                   log_time_ns=t_ns)
-        poses = PosesInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
-                             poses=[_pose(px, py, pt) for (px, py), pt in
-                                    zip(self.path_xy, self.path_theta)])
+        poses.timestamp.CopyFrom(_stamp(t_ns))
         rec.write("/slam/path", poses, log_time_ns=t_ns)
+
+    def _sync_path(self) -> tuple[SceneUpdate, PosesInFrame]:
+        """The kept map and path messages with the points of :attr:`path_xy` added since
+        (it is only appended to: anything else builds them again)."""
+        n, update, poses = self._path_n, self._map_msg, self._path_msg
+        if update is None or poses is None or n > len(self.path_xy) or (
+                n and (poses.poses[n - 1].position.x, poses.poses[n - 1].position.y)
+                != self.path_xy[n - 1]):
+            line = LinePrimitive(type=LinePrimitive.Type.LINE_STRIP, thickness=0.2,
+                                 scale_invariant=False, color=ESTIMATE_COLOR)
+            update = SceneUpdate(entities=[SceneEntity(frame_id=MAP_FRAME, id="estimate",
+                                                       lines=[line])])
+            poses = PosesInFrame(frame_id=MAP_FRAME)
+            self._map_msg, self._path_msg, n = update, poses, 0
+        points = update.entities[0].lines[0].points
+        for (px, py), pt in zip(self.path_xy[n:], self.path_theta[n:]):
+            points.add(x=px, y=py, z=0.0)
+            poses.poses.append(_pose(px, py, pt))
+        self._path_n = len(self.path_xy)
+        return update, poses
 
     def write_detections(self, t_ns: int, pixels: Sequence[np.ndarray],
                          outcome: Sequence[tuple[str, int | None]],

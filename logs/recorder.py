@@ -68,6 +68,16 @@ class SyncInfo:
     latency_s: float
 
 
+def _check_times(topic: str, log_time_ns: int, publish_time_ns: int | None) -> int:
+    """RecorderError unless both are ints in [0, 2**64); the publish time (default the log's)."""
+    if publish_time_ns is None:
+        publish_time_ns = log_time_ns
+    for name, value in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
+        if type(value) is not int or not 0 <= value <= _MAX_U64:
+            raise RecorderError(f"{topic}: {name} must be an int in [0, 2**64), not {value!r}")
+    return publish_time_ns
+
+
 @dataclass(slots=True)
 class _Encoded:
     schema_name: str
@@ -217,12 +227,29 @@ class Recorder:
         the device's stamp where it has one (defaults to ``log_time_ns``). The channel and its
         schema are registered on the topic's first message. Thread-safe.
         """
-        if publish_time_ns is None:
-            publish_time_ns = log_time_ns
-        for name, value in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
-            if type(value) is not int or not 0 <= value <= _MAX_U64:
-                raise RecorderError(f"{topic}: {name} must be an int in [0, 2**64), not {value!r}")
+        publish_time_ns = _check_times(topic, log_time_ns, publish_time_ns)
         schema_name, schema_data, data = self._encode(message)
+        self._write_data(topic, schema_name, schema_data, data, log_time_ns, publish_time_ns)
+
+    def write_encoded(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_data: bytes,
+        data: bytes,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Record a message already serialized (protobuf ``data`` of schema ``schema_name``,
+        ``schema_data`` its FileDescriptorSet): the bytes of a record read from a log written
+        through unchanged, no decode and encode. The same checks as :meth:`write` on the
+        times and the topic's schema; the bytes themselves are not parsed."""
+        publish_time_ns = _check_times(topic, log_time_ns, publish_time_ns)
+        self._write_data(topic, schema_name, schema_data, data, log_time_ns, publish_time_ns)
+
+    def _write_data(self, topic: str, schema_name: str, schema_data: bytes, data: bytes,
+                    log_time_ns: int, publish_time_ns: int) -> None:
         spec = TOPICS.get(topic)
         if spec is not None and spec.schema_name != schema_name:
             raise SchemaError(f"{topic} carries {spec.schema_name}, not {schema_name}")

@@ -99,6 +99,10 @@ class BlobSettings:
     Gate: ``min_height_px``, ``min_aspect`` (height / width), ``border_margin_px`` (a blob
     touching the image border is "truncated": its height is not the post's).
     ``open_px``: size of the morphological opening that removes speckle (0 = none).
+    ``search_decimation``: the colours are searched on every d-th pixel of every d-th row
+    first; each blob found there is then thresholded, opened and traced at full resolution
+    in a window around it, so the contours (and every number from them) are the full
+    resolution ones; a speck narrower than d px can be missed (1 = search the full frame).
     """
 
     colours: tuple[ColourRange, ...] = tuple(PALETTE.values())
@@ -111,6 +115,7 @@ class BlobSettings:
     min_aspect: float = 1.5
     border_margin_px: int = 2
     open_px: int = 3
+    search_decimation: int = 2
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "colours", tuple(self.colours))
@@ -128,6 +133,10 @@ class BlobSettings:
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise SettingsError(f"must be a finite number >= 0, got {v!r}", key=key)
+        if isinstance(self.search_decimation, bool) or not isinstance(
+                self.search_decimation, int) or self.search_decimation < 1:
+            raise SettingsError(f"must be an integer >= 1, got {self.search_decimation!r}",
+                                key="search_decimation")
         for key in ("border_margin_px", "open_px"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -186,6 +195,53 @@ class BlobExtractor:
             out[colour.name] = m
         return out
 
+    def contours(self, image: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        """(colour name, outer contour in full-resolution pixels) of every blob after the
+        opening, colour by colour: of the whole frame's masks, or with ``search_decimation``
+        d > 1 of the windows around the blobs found on the decimated frame (the same contours
+        but for specks the decimated search misses)."""
+        d = self.settings.search_decimation
+        if d == 1:
+            return [(name, cnt) for name, mask in self.masks(image).items()
+                    for cnt in cv2.findContours(mask, cv2.RETR_EXTERNAL,
+                                                cv2.CHAIN_APPROX_SIMPLE)[0]]
+        bgr = to_bgr(check_frame(image, None))
+        H, W = bgr.shape[:2]
+        small = cv2.resize(bgr, (W // d, H // d), interpolation=cv2.INTER_NEAREST)
+        hsv_small = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+        # a window reaches this far past the blob seen decimated: the d - 1 px it may extend
+        # unseen, the opening's reach, and a guard band where nothing of it may lie
+        margin = d + self.settings.open_px + 3
+        guard = self.settings.open_px + 1
+        out: list[tuple[str, np.ndarray]] = []
+        for colour in self.settings.colours:
+            kept: list[np.ndarray] = []
+            found, _ = cv2.findContours(colour.mask(hsv_small), cv2.RETR_EXTERNAL,
+                                        cv2.CHAIN_APPROX_SIMPLE)
+            boxes = []
+            for cnt in found:
+                x, y, w, h = cv2.boundingRect(cnt)
+                boxes.append([max(0, x * d - margin), max(0, y * d - margin),
+                              min(W, (x + w) * d + margin), min(H, (y + h) * d + margin)])
+            for x0, y0, x1, y1 in _merge_boxes(boxes):
+                m = colour.mask(cv2.cvtColor(bgr[y0:y1, x0:x1], cv2.COLOR_BGR2HSV))
+                if self._kernel is not None:
+                    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
+                for cnt in cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
+                                            offset=(x0, y0))[0]:
+                    bx, by, bw, bh = cv2.boundingRect(cnt)
+                    # in the guard band of a window edge inside the frame: a speck the
+                    # decimated search did not see (its opening is not the full frame's)
+                    if (bx - x0 < guard and x0 > 0) or (by - y0 < guard and y0 > 0) or (
+                            x1 - bx - bw < guard and x1 < W) or (y1 - by - bh < guard and y1 < H):
+                        continue
+                    kept.append(cnt)
+            # in the full frame's order: findContours lists the outer contours by their
+            # first point (top row, then column), last found first
+            kept.sort(key=lambda c: (int(c[0, 0, 1]), int(c[0, 0, 0])), reverse=True)
+            out += [(colour.name, cnt) for cnt in kept]
+        return out
+
     def extract(self, image: np.ndarray, camera: CameraModel | None = None) -> Extraction:
         cam = camera or self.camera
         check_frame(image, cam)
@@ -194,18 +250,16 @@ class BlobExtractor:
         gated: list[GatedDetection] = []
         rejected = 0
         heights = {c.name: c.post_height_m or s.post_height_m for c in s.colours}
-        for name, mask in self.masks(image).items():
-            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            for cnt in contours:
-                area = float(cv2.contourArea(cnt))
-                if area < s.min_area_px:
-                    rejected += 1
-                    continue
-                det, reason = self._blob(cnt, area, name, heights[name], cam)
-                if reason is None:
-                    accepted.append(det)
-                else:
-                    gated.append(GatedDetection(det, reason))
+        for name, cnt in self.contours(image):
+            area = float(cv2.contourArea(cnt))
+            if area < s.min_area_px:
+                rejected += 1
+                continue
+            det, reason = self._blob(cnt, area, name, heights[name], cam)
+            if reason is None:
+                accepted.append(det)
+            else:
+                gated.append(GatedDetection(det, reason))
         return Extraction(tuple(accepted), tuple(gated), rejected)
 
     def _blob(
@@ -266,6 +320,24 @@ class BlobExtractor:
         elif h < s.min_aspect * w:
             reason = "shape"
         return det, reason
+
+
+def _merge_boxes(boxes: list[list[int]]) -> list[list[int]]:
+    """Boxes [x0, y0, x1, y1) joined until no two overlap (each blob's window whole)."""
+    out: list[list[int]] = []
+    for b in sorted(boxes):
+        b = list(b)
+        merged = True
+        while merged:
+            merged = False
+            for o in out:
+                if b[0] < o[2] and o[0] < b[2] and b[1] < o[3] and o[1] < b[3]:
+                    out.remove(o)
+                    b = [min(b[0], o[0]), min(b[1], o[1]), max(b[2], o[2]), max(b[3], o[3])]
+                    merged = True
+                    break
+        out.append(b)
+    return out
 
 
 def palette_names() -> Sequence[str]:

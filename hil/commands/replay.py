@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import heapq
 import json
 import math
 import shutil
@@ -122,7 +121,7 @@ STAGE_GROUPS = {
     "perception": ("markers", "blobs", "robot_frame"),
     "association": ("association",),
     "ekf": ("ekf",),
-    "write": ("write", "convert", "camera_copy"),
+    "write": ("write", "convert"),
 }
 
 
@@ -252,19 +251,14 @@ def replay_runs(
     times: dict[str, float] = defaultdict(float)
     cpu: dict[str, float] = defaultdict(float)
     if use_stages:
+        # the frames and their calibration copied from the stages' own read of them, as
+        # recorded (no second read of the log, no decode and encode of the messages)
+        copy_frames = "/camera/image" in base.copy_topics
         try:
-            field = FieldReplay(log, overrides=overrides, blobs=blobs)
+            field = FieldReplay(log, overrides=overrides, blobs=blobs, copy_frames=copy_frames)
         except PipelineError as exc:
             raise ConfigFileError(str(exc)) from exc
-        # the frames and their calibration, read from the log beside the stages (which do not
-        # pass them on), merged in log-time order
-        frames = [t for t in ("/camera/image", "/camera/calibration")
-                  if t in topics and t in base.copy_topics]
         source: Iterator[Any] = field.messages()
-        if frames:
-            source = heapq.merge(source, _timed(_decoded_records(log, frames), times, cpu,
-                                                "camera_copy"),
-                                 key=lambda d: d.log_time_ns)
     else:
         wanted = [ODOMETRY_TOPIC, LANDMARKS_TOPIC] + [
             t for t in base.copy_topics if t in topics]

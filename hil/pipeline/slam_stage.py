@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.pipeline.stages import Decoded
+from hil.pipeline.stages import Decoded, Encoded
 from hil.slam_mcap import SlamRunWriter
 from hil.stream import (
     DEFAULT_REORDER_WINDOW_NS,
@@ -265,7 +265,11 @@ class SlamStage:
     def _write_copy(self, item: tuple[str, Any, int, int | None]) -> None:
         t0 = _clock()
         topic, msg, log_ns, pub_ns = item
-        self.recorder.write(topic, msg, log_time_ns=log_ns, publish_time_ns=pub_ns)
+        if isinstance(msg, Encoded):  # the recorded bytes, through unchanged
+            self.recorder.write_encoded(topic, msg.schema_name, msg.schema_data, msg.data,
+                                        log_time_ns=log_ns, publish_time_ns=pub_ns)
+        else:
+            self.recorder.write(topic, msg, log_time_ns=log_ns, publish_time_ns=pub_ns)
         self._end_ns = max(self._end_ns, log_ns)
         self.copied[topic] += 1
         self._add("write", t0)

@@ -105,6 +105,41 @@ class Decoded:
     pixels: tuple[np.ndarray, ...] | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class Encoded:
+    """A record of the input log as it was recorded (its schema and serialized bytes), for a
+    writer to copy through unchanged (``Recorder.write_encoded``): the camera frames, which
+    nothing downstream decodes again."""
+
+    schema_name: str
+    schema_data: bytes
+    data: bytes
+
+    @classmethod
+    def of(cls, record: LogRecord) -> Encoded:
+        schema = record.channel.schema
+        return cls(record.schema_name, schema.data if schema is not None else b"", record.data)
+
+
+class _CopyingFrameSource(McapFrameSource):
+    """The frame source that also hands each record it reads to ``on_record(record, ok)``
+    (``ok``: it parsed as its schema), so the frames can be copied from the one read."""
+
+    def __init__(self, *args: Any, on_record: Any, **kw: Any) -> None:
+        self._on_record = on_record
+        super().__init__(*args, **kw)
+
+    def _frame(self, record: LogRecord) -> Frame | None:
+        frame = super()._frame(record)
+        self._on_record(record, frame is not None)
+        return frame
+
+    def _apply_calibration(self, record: LogRecord) -> None:
+        before = self.counters.decode_failures
+        super()._apply_calibration(record)
+        self._on_record(record, self.counters.decode_failures == before)
+
+
 def log_topics(path: str | Path) -> set[str]:
     """The topics of a log: from its summary, else (a truncated file) by reading it."""
     try:
@@ -236,8 +271,12 @@ class FieldReplay:
     """The stages over one field log (module docstring)."""
 
     def __init__(self, path: str | Path, *, overrides: Mapping[str, Any] | None = None,
-                 blobs: bool | None = None) -> None:
+                 blobs: bool | None = None, copy_frames: bool = False) -> None:
         self.path = Path(path)
+        #: also yield the camera frames and their calibration (``/camera/image``,
+        #: ``/camera/calibration``) as :class:`Encoded` records, from the same read as the
+        #: frames perceived (a record that does not parse: its bytes, as ``RawFallback``)
+        self.copy_frames = copy_frames
         if not self.path.is_file():
             raise PipelineError(f"{self.path}: no such file")
         try:
@@ -371,11 +410,17 @@ class FieldReplay:
 
     def _emit(self, topic: str, message: Any, log_time_ns: int,
               publish_time_ns: int | None = None,
-              pixels: tuple[np.ndarray, ...] | None = None) -> None:
+              pixels: tuple[np.ndarray, ...] | None = None, count: bool = True) -> None:
         self._seq += 1
         heapq.heappush(self._out, (log_time_ns, self._seq,
                                    Decoded(topic, message, log_time_ns, publish_time_ns, pixels)))
-        self.counts[topic] += 1
+        if count:  # the decoded messages (copies of input records are not counted)
+            self.counts[topic] += 1
+
+    def _copy_record(self, record: LogRecord, ok: bool) -> None:
+        # (timed with the read: called from it)
+        self._emit(record.topic, Encoded.of(record) if ok else record.data,
+                   record.log_time_ns, record.publish_time_ns, count=False)
 
     def _release(self, watermark: int | None) -> Iterator[Decoded]:
         while self._out and (watermark is None or self._out[0][0] < watermark):
@@ -429,7 +474,10 @@ class FieldReplay:
         ptz_first = self._first_time([RAW_PTZ, "/ptz/serial/tx"]) if self.decode_ptz else None
         if PTZ_TOPIC in self.passthrough:
             self._fp.history = PositionHistory()
-        if self.decode_camera:
+        if self.decode_camera and self.copy_frames:
+            self.frames = _CopyingFrameSource(self.path, rate=0.0, stale_check="none",
+                                              on_record=self._copy_record)
+        elif self.decode_camera:
             self.frames = McapFrameSource(self.path, rate=0.0, stale_check="none")
         stream = read_messages([self.path], topics=events_topics)
         records: Iterator[LogRecord] = iter(stream)
