@@ -91,6 +91,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--window-compensation", choices=("clone", "odometry"), default="clone",
                    help="how a window's poses are related: stochastic cloning (the default) "
                    "or odometry compensation; used with --window")
+    p.add_argument("--no-frames", action="store_true",
+                   help="leave the camera frames and their calibration out of OUT.mcap (a "
+                   "much smaller file; /slam/detections is still written but has no image "
+                   "to be drawn on)")
     add_force_argument(p)
     p.set_defaults(func=run)
 
@@ -208,6 +212,7 @@ def replay_runs(
     window: str | Window | None = None,
     window_compensation: str = "clone",
     associator_options: dict[str, Any] | None = None,
+    frames: bool = True,
 ) -> list[dict[str, Any]]:
     """SLAM over ``log`` once per ``(method, out)`` of ``runs``, from one pass over the log:
     the stages (or the decoded topics) feed one :class:`SlamStage` per run. A log without the
@@ -220,7 +225,8 @@ def replay_runs(
     the filter's Jacobian policy (``slam.policy``). ``window``: association over windows of
     poses, a :class:`slam.runner.Window` or its ``--window`` text (with
     ``window_compensation``), None: per scan. ``associator_options``: keyword arguments of the
-    associator (``slam.association.make_associator``), for every run."""
+    associator (``slam.association.make_associator``), for every run. ``frames`` False:
+    the camera frames and their calibration are not copied to the outputs."""
     from hil.pipeline.slam_stage import (
         DEFAULT_MAP_PERIOD_NS,
         SlamOptions,
@@ -247,6 +253,9 @@ def replay_runs(
                        reorder_window_ns=int(round(reorder_window_s * 1e9)),
                        map_period_ns=period_ns, jacobians=jacobians, window=win,
                        associator_options=associator_options)
+    if not frames:
+        base = replace(base, copy_topics=tuple(t for t in base.copy_topics if t not in (
+            "/camera/image", "/camera/calibration")))
     field: FieldReplay | None = None
     times: dict[str, float] = defaultdict(float)
     cpu: dict[str, float] = defaultdict(float)
@@ -429,7 +438,7 @@ def run(args: argparse.Namespace) -> int:
         res = replay(log, tmp_out, da=args.da, rate=args.rate, max_range_m=args.max_range_m,
                      fov_deg=args.fov_deg, management=args.manage,
                      reorder_window_s=args.reorder_window_s, progress=bar.update,
-                     jacobians=args.filter, window=window)
+                     jacobians=args.filter, window=window, frames=not args.no_frames)
         if args.report is not None:
             write_report([res], {n: staged.add(args.report / n) for n in report_names()})
             shutil.copyfile(LAYOUT, staged.add(args.report / LAYOUT.name))

@@ -316,3 +316,30 @@ def test_many_channels_in_one_chunk(tmp_path: Path) -> None:
         summary = make_reader(f).get_summary()
     assert summary is not None and len(summary.chunk_indexes) == 1
     assert len(summary.chunk_indexes[0].message_index_offsets) == 600
+
+
+def test_write_encoded_copies_a_record_through_unchanged(tmp_path: Path) -> None:
+    """A record read from one log and written with ``write_encoded`` has the same bytes,
+    schema and times in the other, and the official reader decodes it; the topic's schema
+    and the times are checked as by ``write``."""
+    src, dst = tmp_path / "src.mcap", tmp_path / "dst.mcap"
+    with Recorder(src, mode="offline") as rec:
+        rec.write("/ptz/state", PtzState(stamp_ns=T0, pan_rad=0.25, tilt_rad=-0.1, zoom=2.0),
+                  log_time_ns=T0, publish_time_ns=T0 - 5)
+    (r,) = list(read_messages([src]))
+    assert r.channel.schema is not None
+    with Recorder(dst, mode="offline") as rec:
+        rec.write_encoded(r.topic, r.schema_name, r.channel.schema.data, r.data,
+                          log_time_ns=r.log_time_ns, publish_time_ns=r.publish_time_ns)
+        with pytest.raises(SchemaError):
+            rec.write_encoded("/ptz/state", "foxglove.Log", b"", b"", log_time_ns=T0)
+        with pytest.raises(RecorderError):
+            rec.write_encoded(r.topic, r.schema_name, r.channel.schema.data, r.data,
+                              log_time_ns=-1)
+    (c,) = list(read_messages([dst]))
+    assert (c.topic, c.schema_name, c.data, c.log_time_ns, c.publish_time_ns) == (
+        r.topic, r.schema_name, r.data, r.log_time_ns, T0 - 5)
+    assert c.decode().pan_rad == 0.25
+    with open(dst, "rb") as f:
+        (_, channel, message), = list(make_reader(f).iter_messages())
+    assert channel.topic == "/ptz/state" and message.data == r.data

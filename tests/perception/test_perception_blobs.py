@@ -99,3 +99,39 @@ def test_settings_from_mapping() -> None:
 def test_grey_frame_is_refused() -> None:
     with pytest.raises(FrameError):
         BlobExtractor(MODEL).extract(np.zeros((480, 640), np.uint8))
+
+
+def test_decimated_search_gives_the_full_resolution_blobs() -> None:
+    """``search_decimation`` 2 and 3 give the contours of the full-frame search: the same
+    detections (points, covariances, outlines, in the same order), gates and rejected
+    candidates, on rendered posts of every colour at 1.5 to 9 m, with noise and blur, and a
+    speck; 1 is the full-frame search itself."""
+    rng = np.random.default_rng(7)
+    compared = 0
+    for k in range(12):
+        posts = tuple(Post(float(rng.uniform(1.5, 9.0)), float(rng.uniform(-2.0, 2.0)), None,
+                           colour=("red", "yellow", "green", "blue")[(k + j) % 4],
+                           width_m=float(rng.uniform(0.08, 0.3))) for j in range(3))
+        img = Renderer(RenderWorld(posts), seed=k).render(0.0, 0.0, 0.0, 0.0).image.copy()
+        img[20:24, 30:34] = (40, 40, 200)
+        full = BlobExtractor(MODEL, BlobSettings(search_decimation=1)).extract(img)
+        for d in (2, 3):
+            res = BlobExtractor(MODEL, BlobSettings(search_decimation=d)).extract(img)
+            assert [(a.label, a.size_px) for a in res.detections] == [
+                (b.label, b.size_px) for b in full.detections]
+            for a, b in zip(res.detections, full.detections):
+                assert np.array_equal(a.point_cam_m, b.point_cam_m)
+                assert np.array_equal(a.cov_cam_m2, b.cov_cam_m2)
+                assert np.array_equal(a.image_points_px, b.image_points_px)
+            assert [(g.reason, g.detection.label) for g in res.gated] == [
+                (g.reason, g.detection.label) for g in full.gated]
+            assert res.n_candidates_rejected == full.n_candidates_rejected
+            compared += len(full.detections) + len(full.gated)
+    assert compared >= 20
+
+
+def test_search_decimation_must_be_a_positive_integer() -> None:
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(SettingsError) as info:
+            BlobSettings(search_decimation=bad)  # type: ignore[arg-type]
+        assert info.value.key == "search_decimation"

@@ -247,3 +247,22 @@ def test_the_layout_shows_topics_of_the_output(room_out: tuple[Path, dict]) -> N
         return leaves(node["first"]) | leaves(node["second"])
 
     assert leaves(layout["layout"]) == set(layout["configById"])
+
+
+def test_frames_are_copied_as_recorded_and_left_out_with_no_frames(
+        room_log: FieldRun, room_out: tuple[Path, dict], tmp_path: Path) -> None:
+    """OUT's camera frames and calibration are the input's records, byte for byte, with their
+    times; ``--no-frames`` leaves them out and changes nothing else."""
+    out, _ = room_out
+    topics = ["/camera/image", "/camera/calibration"]
+    src = [(r.topic, r.log_time_ns, r.publish_time_ns, bytes(r.data), r.schema_name)
+           for r in read_messages([room_log.path], topics=topics)]
+    got = [(r.topic, r.log_time_ns, r.publish_time_ns, bytes(r.data), r.schema_name)
+           for r in read_messages([out], topics=topics)]
+    assert len(src) > 50 and sorted(got) == sorted(src)
+    bare = tmp_path / "bare.mcap"
+    assert main(["replay", str(room_log.path), "--da", "lsda", "--no-frames", "-o",
+                 str(bare)]) == 0
+    rest = [r for r in _records(out) if r[0] not in topics]
+    assert not [r for r in _records(bare) if r[0] in topics]
+    assert _records(bare) == rest

@@ -1,0 +1,63 @@
+"""``hil.slam_mcap.SlamRunWriter``'s map and path: kept messages appended to, written as
+messages built afresh would be."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+from hil.slam_mcap import SlamRunWriter, nis_bounds
+from logs import Recorder, read_messages
+from slam.evaluation.consistency import nis_bounds as slam_nis_bounds
+
+T0 = 1_700_000_000_000_000_000
+
+
+def test_every_map_and_path_message_holds_the_path_so_far(tmp_path: Path) -> None:
+    out = tmp_path / "w.mcap"
+    poses = [(0.1 * k, 0.02 * k * k, 0.05 * k) for k in range(40)]
+    with Recorder(out, mode="offline") as rec:
+        w = SlamRunWriter(rec, "lsda", points=True, map_period_ns=300_000_000,
+                          path_min_step_m=0.05)
+        for k, pose in enumerate(poses):
+            w.write_scan(T0 + k * 100_000_000, est_pose=np.array(pose), pose_cov=np.eye(3),
+                         landmarks_xy=np.array([[1.0, 2.0 + k]]),
+                         landmark_covs=np.eye(2)[None] * (1 + k), true_pose=None,
+                         z=np.zeros((0, 2)), noise_cov=np.zeros((0, 2, 2)), true_ids=None,
+                         pairs=[], new=[], discarded=[], joint_nis=math.nan, fallbacks=[])
+        # a path cut back (by another user of the writer) is built again, not appended to
+        w.path_xy, w.path_theta = w.path_xy[:3], w.path_theta[:3]
+        w.write_map(T0 + 50 * 100_000_000, np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    maps = [(r.log_time_ns, SceneUpdate.FromString(r.data))
+            for r in read_messages([out], topics=["/slam/map"])]
+    paths = [(r.log_time_ns, PosesInFrame.FromString(r.data))
+             for r in read_messages([out], topics=["/slam/path"])]
+    assert len(maps) == len(paths) == 15
+    kept: list[tuple[float, float, float]] = []
+    for k, pose in enumerate(poses):
+        if not kept or math.hypot(pose[0] - kept[-1][0], pose[1] - kept[-1][1]) >= 0.05:
+            kept.append(pose)
+        t = T0 + k * 100_000_000
+        for (tm, m), (tp, p) in zip(maps, paths):
+            if tm == t:
+                e = m.entities[0]
+                assert e.timestamp.ToNanoseconds() == t == tp
+                assert [(q.x, q.y) for q in e.lines[0].points] == [(x, y) for x, y, _ in kept]
+                got = [(q.position.x, q.position.y, 2 * math.atan2(q.orientation.z,
+                        q.orientation.w)) for q in p.poses]
+                assert np.allclose(got, kept, atol=1e-12, rtol=0)
+                assert len(e.spheres) == 1 and e.spheres[0].pose.position.y == 2.0 + k
+    last = maps[-1][1].entities[0]
+    assert len(last.lines[0].points) == 3 and len(last.spheres) == 0
+    assert len(paths[-1][1].poses) == 3
+
+
+def test_nis_bounds_are_the_slam_modules() -> None:
+    for dof in (1, 2, 4, 10):
+        for gate in (None, 9.21):
+            lo, hi = slam_nis_bounds(dof, gate=gate)
+            assert nis_bounds(dof, gate) == (float(lo), float(hi))
