@@ -196,6 +196,18 @@ class FramePerception:
         return out
 
     # ------------------------------------------------------------------ one frame
+    def _decode(self, frame: Frame) -> np.ndarray:
+        """The frame's pixels: a JPEG decoded straight to grey when only markers run (the
+        decoder's luma, 0.6 instead of 1.5 ms at 640x480, and no conversion after), else
+        the frame's own decode (colour for the blobs)."""
+        data = frame.data
+        if self.settings.blobs or not data or frame.format not in ("jpeg", "jpg"):
+            return frame.image
+        import cv2
+
+        gray = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+        return gray if gray is not None else frame.image  # (raises, counted, if it is bad)
+
     def perceive(self, frame: Frame, calibration: Any = None) -> LandmarkObservations | None:
         """The frame's observations (None: left out, counted). ``calibration``: the camera's,
         used if none was set yet."""
@@ -205,7 +217,7 @@ class FramePerception:
         stamp_ns = frame.host_ns
         t0 = stamp()  # decoded first: every frame that does not decode is counted as such
         try:
-            image = frame.image
+            image = self._decode(frame)
         except FrameDecodeError:
             self._add("jpeg_decode", t0)
             c["frames_undecodable"] += 1
