@@ -1,18 +1,11 @@
 """The local Dask cluster of ``hil eval paper --workers N`` and ``hil batch --workers N``: one
 single-threaded worker process per core asked for.
 
-Two of Dask's worker defaults are changed, because they slowed the experiment's tasks
-(measured: docs/results.md, "Budget"):
-
-- ``MALLOC_TRIM_THRESHOLD_=65536``, which Dask puts in a worker's environment so that freed
-  memory goes back to the system at once: a filter's update frees and allocates covariance-sized
-  temporaries (5 MB at 400 landmarks) hundreds of times per run, and each came back as fresh
-  pages (page faults). A task of the experiment took 19-26 % more CPU time with it (one task,
-  in one process, with and without the variable). Not set here: glibc's default applies, as in
-  the ``hil`` process itself.
-- the statistical profiler (``distributed.worker.profile.enabled``), a thread that samples the
-  running task's stack every 10 ms under the GIL.
-
+The workers' statistical profiler (``distributed.worker.profile.enabled``: a thread sampling the
+running task's stack every 10 ms) is off: nothing here reads its profiles. Dask's other worker
+defaults are kept, ``MALLOC_TRIM_THRESHOLD_=65536`` included: without it one experiment task in
+one process took 19-26 % less CPU, but the whole 50-run experiment on two workers did not get
+faster (docs/results.md, "Budget"), so Dask's memory trimming for long-running workers stays.
 A user's own ``--scheduler`` keeps its workers' configuration.
 """
 
@@ -21,11 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 #: the Dask configuration the local workers start with (passed to them by their nannies)
-WORKER_CONFIG: dict[str, Any] = {
-    "distributed.worker.profile.enabled": False,
-    # None: not set in the worker's environment (glibc's default then applies, as in `hil`)
-    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
-}
+WORKER_CONFIG: dict[str, Any] = {"distributed.worker.profile.enabled": False}
 
 
 def local_cluster(workers: int, *, silence_logs: int) -> Any:
