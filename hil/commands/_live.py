@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from hil.config import ConfigFileError
+from hil.live_view import FoxgloveLiveView, open_live_view
 from hil.outputs import commit
 
 
@@ -91,6 +92,16 @@ class LiveOutcome:
     session: Any
     final: str
     interrupted: KeyboardInterrupt | None
+    #: :meth:`hil.live_view.FoxgloveLiveView.report` with ``--live-view``, else None
+    live_view: dict[str, Any] | None = None
+
+    def live_view_line(self, name: str) -> str | None:
+        """The summary line of the live view (None without one)."""
+        r = self.live_view
+        if r is None:
+            return None
+        return (f"{name}: live view {r['url']}: {r['messages']} messages on {r['channels']} "
+                f"topics sent, {r['errors']} failed")
 
     def how(self) -> str:
         """`` - stopped by SIGTERM, log complete`` or empty."""
@@ -110,7 +121,45 @@ class LiveOutcome:
 
 
 def run_live(
-    open_session: Callable[[], AbstractContextManager[Any]],
+    make_session: Callable[[], AbstractContextManager[Any]],
+    part: Path,
+    out: Path,
+    *,
+    name: str,
+    force: bool,
+    duration_s: float | None,
+    diagnostics_interval_s: float,
+    progress_interval_s: float,
+    progress: Callable[[Any, float], str],
+    tick_s: float | None = None,
+    live_view: str | None = None,
+) -> LiveOutcome:
+    """Make and open the session (writing ``part``), loop (:func:`session_loop`; ``tick_s``
+    given: ``session.tick()`` that often), show ``progress(session, elapsed_s)`` on stderr (one
+    line rewritten on a terminal), close it shielded from a second signal, rename ``part`` to
+    ``out``. A session that fails to open leaves no ``part``. ``live_view`` (``[HOST:]PORT``):
+    every message the session records is also served to Foxglove (:mod:`hil.live_view`; the
+    session's ``message_listeners``), from before the session opens until it is closed."""
+    view = open_live_view(live_view, name=name)
+    try:
+        if view is not None:
+            print(f"{name}: live view on {view.url} (Foxglove: Open connection, Foxglove "
+                  "WebSocket)", file=sys.stderr, flush=True)
+        done = _run_session(make_session, view, part, out, force=force, duration_s=duration_s,
+                            diagnostics_interval_s=diagnostics_interval_s,
+                            progress_interval_s=progress_interval_s, progress=progress,
+                            tick_s=tick_s)
+    finally:
+        if view is not None:
+            view.close()
+    if view is not None:
+        done.live_view = view.report()
+    return done
+
+
+def _run_session(
+    make_session: Callable[[], AbstractContextManager[Any]],
+    view: FoxgloveLiveView | None,
     part: Path,
     out: Path,
     *,
@@ -119,19 +168,18 @@ def run_live(
     diagnostics_interval_s: float,
     progress_interval_s: float,
     progress: Callable[[Any, float], str],
-    tick_s: float | None = None,
+    tick_s: float | None,
 ) -> LiveOutcome:
-    """Open the session (writing ``part``), loop (:func:`session_loop`; ``tick_s`` given:
-    ``session.tick()`` that often), show ``progress(session, elapsed_s)`` on stderr (one line
-    rewritten on a terminal), close it shielded from a second signal, rename ``part`` to
-    ``out``. A session that fails to open leaves no ``part``."""
     from hil.signals import shielded
 
     tty = sys.stderr.isatty()
     interrupted: KeyboardInterrupt | None = None
     started = False
+    made = make_session()
+    if view is not None:
+        made.message_listeners.append(view.publish)  # type: ignore[attr-defined]
     try:
-        with open_session() as session:
+        with made as session:
             started = True
             start = time.monotonic()
 

@@ -9,14 +9,13 @@ recording ends cleanly: the duration is reached, Ctrl-C (exit 0), SIGTERM (exit 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hil.argtypes import positive_seconds
 from hil.commands._live import check_duration, run_live, session_loop
 from hil.config import load_config
-from hil.live_view import add_live_view_argument, open_live_view
+from hil.live_view import add_live_view_argument
 from hil.outputs import add_force_argument, check_live_output
 
 if TYPE_CHECKING:
@@ -60,31 +59,16 @@ def run(args: argparse.Namespace) -> int:
     part = check_live_output(out, force=args.force, inputs=[args.config])
     plan = RecordPlan.from_config(load_config(args.config))
     duration = check_duration(args.duration if args.duration is not None else plan.duration_s)
-    view = open_live_view(args.live_view, name="hil record")
-    try:
-        if view is not None:
-            print(f"hil record: live view on {view.url} (Foxglove: Open connection, Foxglove "
-                  "WebSocket)", file=sys.stderr, flush=True)
-
-        def open_session() -> RecordSession:
-            session = RecordSession(plan, part)
-            if view is not None:
-                session.message_listeners.append(view.publish)
-            return session
-
-        done = run_live(open_session, part, out, force=args.force, duration_s=duration,
-                        diagnostics_interval_s=plan.diagnostics_interval_s,
-                        progress_interval_s=plan.progress_interval_s,
-                        progress=lambda session, elapsed_s: _progress(session, elapsed_s,
-                                                                      duration))
-    finally:
-        if view is not None:
-            view.close()
+    done = run_live(lambda: RecordSession(plan, part), part, out, name="hil record",
+                    force=args.force, duration_s=duration,
+                    diagnostics_interval_s=plan.diagnostics_interval_s,
+                    progress_interval_s=plan.progress_interval_s,
+                    progress=lambda session, elapsed_s: _progress(session, elapsed_s, duration),
+                    live_view=args.live_view)
     written = ", ".join(f"{n} {label.replace('_', ' ')}"
                         for label, n in done.session.counts.items())
     print(f"{done.final}\nhil record: wrote {out} ({written}){done.how()}")
-    if view is not None:
-        r = view.report()
-        print(f"hil record: live view {r['url']}: {r['messages']} messages on "
-              f"{r['channels']} topics sent, {r['errors']} failed")
+    line = done.live_view_line("hil record")
+    if line is not None:
+        print(line)
     return done.exit_code()

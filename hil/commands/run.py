@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from hil.argtypes import positive_seconds
 from hil.commands._live import check_duration, run_live
 from hil.config import load_config
-from hil.live_view import add_live_view_argument, open_live_view
+from hil.live_view import add_live_view_argument
 from hil.outputs import add_force_argument, check_live_output
 
 if TYPE_CHECKING:
@@ -80,34 +80,18 @@ def run(args: argparse.Namespace) -> int:
     plan = RunPlan.from_config(load_config(args.config))
     duration = check_duration(
         args.duration if args.duration is not None else plan.record.duration_s)
-    view = open_live_view(args.live_view, name="hil run")
-    try:
-        if view is not None:
-            print(f"hil run: live view on {view.url} (Foxglove: Open connection, Foxglove "
-                  "WebSocket)", file=sys.stderr, flush=True)
-
-        def open_session() -> LiveSession:
-            session = LiveSession(plan, part)
-            if view is not None:
-                session.message_listeners.append(view.publish)
-            return session
-
-        done = run_live(open_session, part, out, force=args.force, duration_s=duration,
-                        diagnostics_interval_s=plan.record.diagnostics_interval_s,
-                        progress_interval_s=plan.record.progress_interval_s,
-                        progress=lambda session, elapsed_s: _progress(session, elapsed_s,
-                                                                      duration),
-                        tick_s=TICK_S)
-    finally:
-        if view is not None:
-            view.close()
+    done = run_live(lambda: LiveSession(plan, part), part, out, name="hil run",
+                    force=args.force, duration_s=duration,
+                    diagnostics_interval_s=plan.record.diagnostics_interval_s,
+                    progress_interval_s=plan.record.progress_interval_s,
+                    progress=lambda session, elapsed_s: _progress(session, elapsed_s, duration),
+                    tick_s=TICK_S, live_view=args.live_view)
     print(done.final)
     for line in summary_lines(done.session):
         print(line)
-    if view is not None:
-        r = view.report()
-        print(f"hil run: live view {r['url']}: {r['messages']} messages on {r['channels']} "
-              f"topics sent, {r['errors']} failed")
+    view_line = done.live_view_line("hil run")
+    if view_line is not None:
+        print(view_line)
     print(f"hil run: wrote {out}{done.how()}")
     sys.stdout.flush()
     return done.exit_code()
