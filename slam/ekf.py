@@ -36,7 +36,14 @@ import scipy.linalg
 
 from slam.errors import CovarianceError, ModelError, SlamError
 from slam.geometry import wrap_angle
-from slam.linalg import block_diag2, blocks2, mahalanobis2, pair_indices, stacked_jacobian
+from slam.linalg import (
+    block_diag2,
+    blocks2,
+    mahalanobis2,
+    pair_indices,
+    stacked_jacobian,
+    whitened_gain,
+)
 from slam.models.motion import FejMotionModel, MotionModel
 from slam.models.observation import FejObservationModel, ObservationModel
 from slam.policy import DEFAULT_JACOBIANS as DEFAULT_JACOBIANS
@@ -452,16 +459,9 @@ class EkfSlam:
         r_block = block_diag2(r)
         s = hc @ pht[idx, :] + r_block
         s = 0.5 * (s + s.T)
-        try:
-            chol = scipy.linalg.cholesky(s, lower=True)
-        except np.linalg.LinAlgError as exc:
-            raise CovarianceError(
-                f"innovation covariance S ({2 * k}x{2 * k}) is not positive definite"
-            ) from exc
+        chol, w1, y = whitened_gain(  # W1 = P H' L^-T, K = W1 L^-1
+            s, pht, nu, f"innovation covariance S ({2 * k}x{2 * k}) is not positive definite")
         self.revision += 1
-        # W1 = P H' L^-T, K = W1 L^-1
-        w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
-        y = scipy.linalg.solve_triangular(chol, nu, lower=True)
         self.last_update = UpdateInnovation(
             nu=nu, S=s, nis=float(y @ y), logdet=2.0 * float(np.sum(np.log(np.diag(chol))))
         )
@@ -619,17 +619,12 @@ class EkfSlam:
         difference's covariance is not positive definite (the two cannot be told apart)."""
         i, j = self._slot(int(keep)), self._slot(int(drop))
         d, c = self.landmark_difference(keep, drop)
-        try:
-            chol = scipy.linalg.cholesky(c, lower=True)
-        except np.linalg.LinAlgError as exc:
-            raise CovarianceError(
-                f"merge of landmarks {keep} and {drop}: their difference has no positive "
-                "definite covariance"
-            ) from exc
         pht = self.P[:, i : i + 2] - self.P[:, j : j + 2]  # P H' with H = [I, -I]
-        w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
+        _, w1, y = whitened_gain(
+            c, pht, -d, f"merge of landmarks {keep} and {drop}: their difference has no "
+            "positive definite covariance")
         self.revision += 1
-        self.x = self.x + w1 @ scipy.linalg.solve_triangular(chol, -d, lower=True)
+        self.x = self.x + w1 @ y
         self.x[2] = wrap_angle(float(self.x[2]))
         p = self.P - w1 @ w1.T
         self.P = 0.5 * (p + p.T)

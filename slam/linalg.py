@@ -9,6 +9,9 @@ quadratic forms in closed form (no factorisation per block).
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
+
+from slam.errors import CovarianceError
 
 
 def block_diag2(blocks: np.ndarray) -> np.ndarray:
@@ -82,3 +85,19 @@ def marginal_innovation_covariances(
     s = h_pose @ p_rr @ h_pose.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
     s += h_lm @ p_ll @ h_lm.transpose(0, 2, 1)
     return 0.5 * (s + s.transpose(0, 2, 1))
+
+
+def whitened_gain(
+    s: np.ndarray, pht: np.ndarray, nu: np.ndarray, not_pd: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Cholesky form of a Kalman update with innovation ``nu`` (m,), its covariance ``s``
+    (m, m) and ``P H'`` ``pht`` (n, m): ``(L, W1, y)`` with ``s = L L'``, ``W1 = P H' L^-T``
+    and ``y = L^-1 nu``, so that the update is ``x += W1 y``, ``P -= W1 W1'`` and the NIS is
+    ``y'y``. :class:`CovarianceError` ``not_pd`` if ``s`` is not positive definite."""
+    try:
+        chol = scipy.linalg.cholesky(s, lower=True)
+    except np.linalg.LinAlgError as exc:
+        raise CovarianceError(not_pd) from exc
+    w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
+    y = scipy.linalg.solve_triangular(chol, nu, lower=True)
+    return chol, w1, y

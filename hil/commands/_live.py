@@ -22,7 +22,9 @@ from hil.live_view import FoxgloveLiveView, open_live_view
 from hil.outputs import commit
 
 
-class LiveSession(Protocol):
+class LoopSession(Protocol):
+    """What :func:`session_loop` needs of a session."""
+
     def write_diagnostics(self) -> None: ...
 
     def close(self) -> None: ...
@@ -45,7 +47,7 @@ def next_tick(tick: float, interval: float, now: float) -> float:
 
 
 def session_loop(
-    session: LiveSession,
+    session: LoopSession,
     duration_s: float | None,
     *,
     diagnostics_interval_s: float,

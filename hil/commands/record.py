@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hil.argtypes import positive_seconds
-from hil.commands._live import check_duration, run_live, session_loop
+from hil.commands._live import check_duration, run_live
 from hil.config import load_config
 from hil.live_view import add_live_view_argument
 from hil.outputs import add_force_argument, check_live_output
@@ -46,10 +46,6 @@ def _progress(session: RecordSession, elapsed_s: float, duration_s: float | None
                       for key, drv in session.devices.items())
     return (f"hil record: {elapsed_s:5.1f}{total} s  raw frames {tap.get('frames', 0)} "
             f"chunks {tap.get('chunks', 0)}  {counts}  faults {faults}")
-
-
-#: the loop (kept under this name: tests drive it with a fake clock)
-record_loop = session_loop
 
 
 def run(args: argparse.Namespace) -> int:

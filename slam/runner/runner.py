@@ -541,20 +541,7 @@ class SlamRunner:
         obs = pending[0].obs
         ekf.observation = self._observation_model(pending)
         try:
-            t0 = time.perf_counter()
-            try:
-                result = self.associator.associate(ekf, scan)
-            except Exception as exc:  # an associator is a plug-in: its bug ends this run only
-                raise AssociatorCrash(
-                    f"{self.associator.name}.associate raised {type(exc).__name__}: {exc}"
-                ) from exc
-            elapsed = time.perf_counter() - t0
-            result.diagnostics.time_s = float(elapsed)
-            result.check(scan.size)
-            if self.require_true_ids and scan.true_ids is None:
-                raise SlamError(f"scan {k} has no true ids: it cannot be scored")
-            final, tentative_pairs, elapsed_tentative = self._match_tentative(scan, result)
-            elapsed += elapsed_tentative
+            result, final, tentative_pairs, elapsed = self._associate(ekf, scan, f"scan {k}")
             outcomes = None
             if scan.true_ids is not None:
                 outcomes = self.scorer.score(scan.true_ids, final)
@@ -655,20 +642,8 @@ class SlamRunner:
             )
         ekf.observation = base
         try:
-            t0 = time.perf_counter()
-            try:
-                result = self.associator.associate(view, scan)
-            except Exception as exc:  # an associator is a plug-in: its bug ends this run only
-                raise AssociatorCrash(
-                    f"{self.associator.name}.associate raised {type(exc).__name__}: {exc}"
-                ) from exc
-            elapsed = time.perf_counter() - t0
-            result.diagnostics.time_s = float(elapsed)
-            result.check(scan.size)
-            if self.require_true_ids and scan.true_ids is None:
-                raise SlamError(f"decision {k} has no true ids: it cannot be scored")
-            final, tentative_pairs, elapsed_tentative = self._match_tentative(scan, result, view)
-            elapsed += elapsed_tentative
+            result, final, tentative_pairs, elapsed = self._associate(view, scan,
+                                                                      f"decision {k}")
         finally:
             if swap:
                 self.associator.settings = settings  # type: ignore[attr-defined]
@@ -748,6 +723,32 @@ class SlamRunner:
                 self._views = []
         return self._close_decision(decision)
 
+    def _associate(self, ekf: EkfSlam, scan: Scan, what: str
+                   ) -> tuple[AssociationResult, AssociationResult, int, float]:
+        """The associator on ``scan`` (a crash in it is :class:`AssociatorCrash`), its result
+        checked, then the tentative landmarks' second pass (:meth:`_match_tentative`):
+        ``(result, final, tentative_pairs, seconds of both)``; ``what`` names the decision in
+        the error of a scan without true ids when they are required."""
+        result, elapsed = self._call_associator(ekf, scan)
+        result.diagnostics.time_s = float(elapsed)
+        result.check(scan.size)
+        if self.require_true_ids and scan.true_ids is None:
+            raise SlamError(f"{what} has no true ids: it cannot be scored")
+        final, tentative_pairs, elapsed_tentative = self._match_tentative(scan, result, ekf)
+        return result, final, tentative_pairs, elapsed + elapsed_tentative
+
+    def _call_associator(self, ekf: EkfSlam, scan: Scan) -> tuple[AssociationResult, float]:
+        """``associate(ekf, scan)`` and its time in s; an exception in it (a plug-in's bug)
+        is :class:`AssociatorCrash`, which ends this run only."""
+        t0 = time.perf_counter()
+        try:
+            result = self.associator.associate(ekf, scan)
+        except Exception as exc:
+            raise AssociatorCrash(
+                f"{self.associator.name}.associate raised {type(exc).__name__}: {exc}"
+            ) from exc
+        return result, time.perf_counter() - t0
+
     def _register_new(self, scan: Scan, result: AssociationResult, final: AssociationResult,
                       new_slots: list[int], k: int, n_observations: int,
                       excluded: int) -> list[int]:
@@ -814,14 +815,7 @@ class SlamRunner:
             None if scan.true_ids is None else tuple(scan.true_ids[i] for i in new),
             scan.stamp_ns, tentative,
         )
-        t0 = time.perf_counter()
-        try:
-            again = self.associator.associate(self.ekf if ekf is None else ekf, sub)
-        except Exception as exc:
-            raise AssociatorCrash(
-                f"{self.associator.name}.associate raised {type(exc).__name__}: {exc}"
-            ) from exc
-        elapsed = time.perf_counter() - t0
+        again, elapsed = self._call_associator(self.ekf if ekf is None else ekf, sub)
         again.check(sub.size)
         if any(j not in set(tentative.tolist()) for _, j in again.pairs):
             raise ValueError(f"{self.associator.name} paired outside Scan.map_slots")

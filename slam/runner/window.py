@@ -44,9 +44,9 @@ import numpy as np
 import scipy.linalg
 
 from slam.ekf import EkfSlam, noise_stack
-from slam.errors import CovarianceError, SlamError
+from slam.errors import SlamError
 from slam.geometry import wrap_angle
-from slam.linalg import mahalanobis2
+from slam.linalg import mahalanobis2, whitened_gain
 from slam.models.observation import ObservationModel
 from slam.sensor import FieldOfView, MountedObservation, compose
 
@@ -352,14 +352,8 @@ def _update(
     rb = scipy.linalg.block_diag(*noise_stack(r, k))
     s = h @ pht[idx, :] + rb
     s = 0.5 * (s + s.T)
-    try:
-        chol = scipy.linalg.cholesky(s, lower=True)
-    except np.linalg.LinAlgError as exc:
-        raise CovarianceError(
-            f"window innovation covariance S ({2 * k}x{2 * k}) is not positive definite"
-        ) from exc
-    w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
-    y = scipy.linalg.solve_triangular(chol, nu, lower=True)
+    _, w1, y = whitened_gain(
+        s, pht, nu, f"window innovation covariance S ({2 * k}x{2 * k}) is not positive definite")
     x = x + w1 @ y
     p = p - w1 @ w1.T
     blocks = s.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]

@@ -20,7 +20,8 @@ from drivers.device import Device
 from drivers.lifecycle import ReopeningDriver
 from drivers.transport import open_serial
 from hil.cli import main
-from hil.commands.record import DEFAULT_CONFIG, record_loop
+from hil.commands._live import session_loop
+from hil.commands.record import DEFAULT_CONFIG
 from hil.devices import DEVICE_KINDS, DeviceContext, DeviceKind
 from hil.runtime import RecordPlan, RecordSession
 from hil_base.clock import Clock
@@ -208,7 +209,7 @@ def test_record_loop_runs_diagnostics_at_their_own_interval() -> None:
     clock = _FakeTime()
     diag = _DiagCounter(clock)
     progress: list[float] = []
-    record_loop(diag, 9.0, diagnostics_interval_s=1.0, progress_interval_s=3.0,  # type: ignore[arg-type]
+    session_loop(diag, 9.0, diagnostics_interval_s=1.0, progress_interval_s=3.0,  # type: ignore[arg-type]
                 on_progress=progress.append, monotonic=clock.monotonic, sleep=clock.sleep)
     assert diag.at == [1, 2, 3, 4, 5, 6, 7, 8]  # + the final one at close: 9 in 9 s
     assert progress == [0, 3, 6]
@@ -223,7 +224,7 @@ def test_record_loop_skips_ticks_missed_while_stalled() -> None:
         if elapsed_s == 0:
             clock.t += 2.5  # the process stalled for 2.5 s
 
-    record_loop(diag, 5.0, diagnostics_interval_s=1.0, progress_interval_s=10.0,  # type: ignore[arg-type]
+    session_loop(diag, 5.0, diagnostics_interval_s=1.0, progress_interval_s=10.0,  # type: ignore[arg-type]
                 on_progress=slow_progress, monotonic=clock.monotonic, sleep=clock.sleep)
     assert diag.at == [2.5, 3, 4]  # one late tick, then back on the 1 s schedule
 
