@@ -262,11 +262,11 @@ def plot_maps(results: Sequence[Mapping[str, Any]], path: Path) -> None:
 def plot_consistency(results: Sequence[Mapping[str, Any]], path: Path) -> None:
     """Pose NEES per decision (3 dof, 95 % bounds) and joint NIS per dof per decision (its
     rolling mean over 25 decisions), one line per run."""
-    from scipy.stats import chi2
+    from slam.stats import chi2_ppf
 
     plt = _pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), dpi=100, sharex=True)
-    lo, hi = chi2.ppf(0.025, 3), chi2.ppf(0.975, 3)
+    lo, hi = float(chi2_ppf(0.025, 3)), float(chi2_ppf(0.975, 3))
     t0 = None
     for i, r in enumerate(results):
         log, score = r["_log"], r["_score"]

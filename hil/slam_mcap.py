@@ -166,6 +166,7 @@ class SlamRunWriter:
     nis_gate: float | None = None
     jacobians: str = ""
     _window: deque[tuple[int, float, int]] = field(default_factory=deque)
+    _window_dof: int = 0
     #: the map and path messages, kept and appended to: each holds the whole path, and
     #: building (or copying) it every time was most of the writer's time; the bytes written
     #: are those of messages built afresh (protobuf writes fields in number order)
@@ -180,19 +181,21 @@ class SlamRunWriter:
         win = self._window
         if stats is not None:
             win.append((t_ns, stats.nis, stats.dof))
+            self._window_dof += stats.dof
         horizon = t_ns - round(NIS_WINDOW_S * 1e9)
         while win and win[0][0] <= horizon:
-            win.popleft()
-        dof = sum(d for _, _, d in win)
+            self._window_dof -= win.popleft()[2]
+        dof = self._window_dof  # an exact integer sum, kept as the window moves
         per_dof = wlo = whi = None
         if dof:
-            per_dof = sum(v for _, v, _ in win) / dof
+            per_dof = sum([v for _, v, _ in win]) / dof
             lo, hi = nis_bounds(dof, gate=self.nis_gate)
             wlo, whi = float(lo), float(hi)
-        msg = SlamNis(stamp_ns=t_ns, window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof,
-                      window_lower=wlo, window_upper=whi, gated=self.nis_gate is not None,
-                      jacobians=self.jacobians)
-        if stats is not None:
+        if stats is None:
+            msg = SlamNis(stamp_ns=t_ns, window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof,
+                          window_lower=wlo, window_upper=whi, gated=self.nis_gate is not None,
+                          jacobians=self.jacobians)
+        else:
             lo, hi = nis_bounds(stats.dof)
             msg = SlamNis(
                 stamp_ns=t_ns, nis=stats.nis, dof=stats.dof,

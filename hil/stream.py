@@ -39,6 +39,7 @@ from logs.errors import LogError
 from logs.reader import McapFile
 from slam.errors import SlamError
 from slam.evaluation.trajectory import Trajectory
+from slam.linalg import semidefinite_problem
 from slam.runner import MotionStep, ObservationSet, Step
 
 ODOMETRY_TOPIC = "/odometry/wheels"
@@ -123,23 +124,14 @@ def _stamp(msg_ns: int, log_ns: int, counts: StreamCounts) -> int:
     return int(log_ns)
 
 
-def _psd(cov: np.ndarray) -> bool:
-    if not np.all(np.isfinite(cov)):
-        return False
-    scale = max(1e-300, float(np.max(np.abs(cov), initial=0.0)))
-    if float(np.max(np.abs(cov - cov.T))) > 1e-9 * scale:
-        return False
-    return bool(np.linalg.eigvalsh(0.5 * (cov + cov.T))[0] >= -1e-9 * scale)
-
-
 def odometry_step(msg: Any, log_ns: int, counts: StreamCounts) -> MotionStep | None:
     """A ``hil.WheelOdometry`` as a motion step (None: left out, counted)."""
     u = np.array([msg.dx_m, msg.dy_m, msg.dtheta_rad], dtype=float)
     q = np.asarray(msg.covariance, dtype=float).reshape(3, 3)
-    if not np.all(np.isfinite(u)):
+    if not np.isfinite(u).all():
         counts.dropped["odometry: non-finite increment"] += 1
         return None
-    if not _psd(q):
+    if semidefinite_problem(q) is not None:
         counts.dropped["odometry: covariance not positive semi-definite"] += 1
         return None
     if not np.any(q):

@@ -51,6 +51,26 @@ def blocks2(p: np.ndarray, first: np.ndarray) -> np.ndarray:
     return out
 
 
+def semidefinite_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:
+    """Why the square matrix ``q`` is not a covariance (finite, symmetric and positive
+    semi-definite to ``rtol`` of its largest entry), or None when it is one. A Cholesky
+    factorisation that succeeds settles the common case; only a matrix it refuses (singular or
+    indefinite) pays for the eigenvalues (a motion step is checked at 100 Hz)."""
+    if not np.isfinite(q).all():
+        return "not finite"
+    scale = max(1e-300, float(abs(q).max(initial=0.0)))
+    if float(abs(q - q.T).max(initial=0.0)) > rtol * scale:
+        return "not symmetric"
+    try:
+        np.linalg.cholesky(q)
+        return None
+    except np.linalg.LinAlgError:
+        w = float(np.linalg.eigvalsh(0.5 * (q + q.T))[0]) if q.size else 0.0
+        if w < -rtol * scale:
+            return f"not positive semi-definite (smallest eigenvalue {w:.3g})"
+    return None
+
+
 def symmetrise(a: np.ndarray) -> np.ndarray:
     """``(A + A') / 2`` over the last two axes."""
     return 0.5 * (a + np.swapaxes(a, -1, -2))

@@ -431,3 +431,9 @@ class EncoderDriver(ReopeningDriver[OdometryEvent, can.BusABC]):
             board_status=self._board_status, outages=oc.outages if oc else 0,
             bridged_outages=oc.bridged if oc else 0,
         )
+
+    def frame_error_count(self) -> int:
+        """``health().frame_error_count()`` without the snapshot (called per odometry event)."""
+        n = self._n
+        gaps = self._odometry.counter_gaps if self._odometry is not None else 0
+        return n.checksum_failures + n.decode_errors + gaps

@@ -367,6 +367,11 @@ class DiffDriveOdometry:
     def counters(self) -> OdometryCounters:
         return replace(self._c)
 
+    @property
+    def counter_gaps(self) -> int:
+        """``counters.counter_gaps`` without the copy."""
+        return self._c.counter_gaps
+
     def reset(self) -> None:
         """Forget the baseline: the next sample starts afresh. Counters are kept."""
         self._prev = None

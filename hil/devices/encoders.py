@@ -43,7 +43,7 @@ class _Publisher:
         self.driver: EncoderDriver | None = None
 
     def __call__(self, event: OdometryEvent) -> None:
-        errors = self.driver.health().frame_error_count() if self.driver is not None else 0
+        errors = self.driver.frame_error_count() if self.driver is not None else 0
         self.publish(TOPIC, wheel_odometry(event, errors), log_time_ns=event.host_ns,
                      publish_time_ns=event.frame_ns or None)
 

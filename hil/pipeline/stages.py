@@ -359,7 +359,7 @@ class FieldReplay:
 
         def on_event(event: OdometryEvent) -> None:
             assert self.enc is not None
-            errors = self.enc.health().frame_error_count()
+            errors = self.enc.frame_error_count()
             self._emit(ODOMETRY_TOPIC, wheel_odometry(event, errors), event.host_ns,
                        event.frame_ns or None)
 

@@ -16,13 +16,13 @@ from functools import lru_cache
 
 import numpy as np
 import scipy.linalg
-from scipy.stats import chi2
 
 from slam.association.base import Scan
 from slam.ekf import EkfSlam, JointInnovation, noise_stack
 from slam.errors import ModelError
 from slam.linalg import blocks2, mahalanobis2, marginal_innovation_covariances
 from slam.sensor import FieldOfView, sensor_points
+from slam.stats import chi2_ppf
 
 
 @lru_cache(maxsize=256)
@@ -30,7 +30,7 @@ def chi2_gate(dof: int, p: float = 0.99) -> float:
     """``chi2.ppf(p, dof)``, cached."""
     if dof <= 0:
         raise ModelError(f"chi-square gate needs dof >= 1, got {dof}")
-    return float(chi2.ppf(p, dof))
+    return float(chi2_ppf(p, dof))
 
 
 #: individual compatibility gate, chi2(2, 0.99) = 9.2103

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
-from scipy.stats import chi2, gamma
 
 from slam.association.apply import apply_association
 from slam.association.base import AssociationResult, Scan
@@ -48,12 +47,13 @@ from slam.errors import SlamError
 from slam.models.motion import BicycleModel
 from slam.models.observation import RangeBearingModel
 from slam.sim.simulate import SimRun
+from slam.stats import chi2_ppf, gamma_ppf
 
 #: the two-sided confidence of every NIS bound here
 CONFIDENCE = 0.95
 #: a single pairing's NIS (2 dof) above / below these is outside its 95 % interval
-PAIR_NIS_HIGH = float(chi2.ppf(0.975, 2))
-PAIR_NIS_LOW = float(chi2.ppf(0.025, 2))
+PAIR_NIS_HIGH = float(chi2_ppf(0.975, 2))
+PAIR_NIS_LOW = float(chi2_ppf(0.025, 2))
 #: the default time window of the windowed NIS: 10 s (50 scans of the paper's experiment, about
 #: 1200 degrees of freedom there: bounds of +-8 % around 1)
 DEFAULT_WINDOW_S = 10.0
@@ -95,8 +95,8 @@ def nis_bounds(
     shape = pairs * mean * mean / var
     scale = var / mean
     with np.errstate(invalid="ignore", divide="ignore"):
-        lo = np.where(d > 0, gamma.ppf(a, shape, scale=scale) / np.maximum(d, 1), np.nan)
-        hi = np.where(d > 0, gamma.ppf(1.0 - a, shape, scale=scale) / np.maximum(d, 1), np.nan)
+        lo = np.where(d > 0, gamma_ppf(a, shape, scale) / np.maximum(d, 1), np.nan)
+        hi = np.where(d > 0, gamma_ppf(1.0 - a, shape, scale) / np.maximum(d, 1), np.nan)
     return lo, hi
 
 
@@ -358,7 +358,7 @@ def calibrate_noise(
         sd, corr = np.array([math.inf, math.inf]), math.nan
     if not np.all(np.isfinite(sd)):
         sd, corr = np.array([math.inf, math.inf]), math.nan
-    z = float(chi2.ppf(CONFIDENCE, 1) ** 0.5)  # 1.96
+    z = float(chi2_ppf(CONFIDENCE, 1) ** 0.5)  # 1.96
     after = totals(u)
     return NoiseCalibration(
         control_cov_scale=math.exp(u[0]),

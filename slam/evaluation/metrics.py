@@ -5,10 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.stats import NEES
-from scipy.stats import chi2
 
 from slam.geometry import wrap_angle
+from slam.stats import chi2_ppf, nees
 
 
 def nees_bounds(n_runs: int, dof: int = 3, confidence: float = 0.95) -> tuple[float, float]:
@@ -16,7 +15,7 @@ def nees_bounds(n_runs: int, dof: int = 3, confidence: float = 0.95) -> tuple[fl
     ``chi2.ppf([(1 - c)/2, (1 + c)/2], dof * n_runs) / n_runs``; N = 50 gives
     [2.3597, 3.7160] for a 3-DOF pose."""
     a = (1.0 - confidence) / 2.0
-    lo, hi = chi2.ppf([a, 1.0 - a], dof * n_runs) / n_runs
+    lo, hi = chi2_ppf([a, 1.0 - a], dof * n_runs) / n_runs
     return float(lo), float(hi)
 
 
@@ -28,12 +27,13 @@ def pose_errors(true_poses: np.ndarray, est_poses: np.ndarray) -> np.ndarray:
 
 
 def pose_nees(true_poses: np.ndarray, est_poses: np.ndarray, pose_covs: np.ndarray) -> np.ndarray:
-    """NEES (K,) of each pose estimate, heading error wrapped. Uses ``filterpy.stats.NEES``
-    on the wrapped errors (filterpy's own difference does not wrap angles)."""
+    """NEES (K,) of each pose estimate, heading error wrapped: ``filterpy.stats.NEES`` of the
+    wrapped errors (filterpy's own difference does not wrap angles), as :func:`slam.stats.nees`
+    computes it without importing ``scipy.stats``."""
     e = pose_errors(true_poses, est_poses)
     if e.shape[0] == 0:
         return np.zeros(0)
-    return np.asarray(NEES(e, np.zeros_like(e), np.asarray(pose_covs, float)), dtype=float)
+    return nees(e, np.asarray(pose_covs, float))
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
 
 from slam.association.scoring import OUTCOMES, AssociationScorer, duplicates_of
 from slam.errors import ModelError
@@ -25,6 +24,7 @@ from slam.evaluation.trajectory import (
     rpe,
 )
 from slam.runner import RunLog
+from slam.stats import chi2_ppf
 
 #: two-sided confidence of the NEES and NIS bounds
 DEFAULT_CONFIDENCE = 0.95
@@ -54,7 +54,7 @@ def chi_square_summary(
     if v.size == 0:
         return ChiSquareSummary(0, float("nan"), 0.0, 0.0, 0.0, confidence)
     a = (1.0 - confidence) / 2.0
-    lo, hi = chi2.ppf(a, d), chi2.ppf(1.0 - a, d)
+    lo, hi = chi2_ppf(a, d), chi2_ppf(1.0 - a, d)
     above = float(np.mean(v > hi))
     below = float(np.mean(v < lo))
     return ChiSquareSummary(

@@ -17,6 +17,7 @@ import numpy as np
 
 from slam.association.base import check_measurements, check_noise_covariances, check_true_ids
 from slam.errors import StreamError
+from slam.linalg import semidefinite_problem
 from slam.sensor import check_mount
 
 #: relative tolerance of the symmetry and semi-definiteness checks of a control covariance
@@ -35,19 +36,11 @@ def check_control_covariance(cov: Any, k: int, where: str) -> np.ndarray:
     q = np.asarray(cov, dtype=float)
     if q.shape != (k, k):
         raise StreamError(f"{where} must have shape ({k}, {k}), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise StreamError(f"{where} is not finite")
-    scale = max(1e-300, float(np.max(np.abs(q), initial=0.0)))
-    if float(np.max(np.abs(q - q.T), initial=0.0)) > _COV_RTOL * scale:
+    problem = semidefinite_problem(q, _COV_RTOL)
+    if problem == "not symmetric":
         raise StreamError(f"{where} is not symmetric: {q.tolist()}")
-    try:
-        np.linalg.cholesky(q)
-    except np.linalg.LinAlgError:
-        w = float(np.linalg.eigvalsh(0.5 * (q + q.T))[0])
-        if w < -_COV_RTOL * scale:
-            raise StreamError(
-                f"{where} is not positive semi-definite (smallest eigenvalue {w:.3g})"
-            ) from None
+    if problem is not None:
+        raise StreamError(f"{where} is {problem}")
     return q
 
 
@@ -73,7 +66,7 @@ class MotionStep:
         u = np.asarray(self.control, dtype=float)
         if u.ndim != 1 or u.size == 0:
             raise StreamError(f"MotionStep.control must have shape (k,), got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise StreamError(f"MotionStep.control is not finite: {u.tolist()}")
         object.__setattr__(self, "control", u)
         if self.control_cov is not None:

@@ -55,7 +55,9 @@ def test_virtual_bus_events_and_counters(channel: tuple[str, can.BusABC]) -> Non
         peer.send(can.Message(arbitration_id=0x555, data=b"x", is_extended_id=False))
         events = driver.poll(0.5)
         h = driver.health()
+        fast_errors = driver.frame_error_count()
     assert driver.state is LifecycleState.FINALIZED
+    assert fast_errors == h.frame_error_count() == 4  # 1 checksum failure + 3 frames lost
     assert events == got and len(events) == 11
     assert all(e.host_ns == 5 for e in events)
     assert events[0].d_left_m == pytest.approx(10 * GEOM.metres_per_tick_left)

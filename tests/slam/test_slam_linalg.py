@@ -20,6 +20,7 @@ from slam.linalg import (
     mahalanobis2,
     marginal_innovation_covariances,
     pair_indices,
+    semidefinite_problem,
     stacked_jacobian,
     symmetrise,
 )
@@ -205,3 +206,34 @@ def test_trial_update_errors() -> None:
     ekf.augment(np.array([[5.0, 0.1]]), r)
     with pytest.raises(StaleTrialError):
         _ = fresh.pose
+
+
+def _reference_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:
+    """The check spelled out with eigenvalues only (what the Cholesky shortcut must agree with)."""
+    if not np.all(np.isfinite(q)):
+        return "not finite"
+    scale = max(1e-300, float(np.max(np.abs(q), initial=0.0)))
+    if float(np.max(np.abs(q - q.T), initial=0.0)) > rtol * scale:
+        return "not symmetric"
+    w = float(np.linalg.eigvalsh(0.5 * (q + q.T))[0])
+    return "not positive semi-definite" if w < -rtol * scale else None
+
+
+def test_semidefinite_problem_agrees_with_the_eigenvalues() -> None:
+    rng = np.random.default_rng(7)
+    cases = [np.zeros((3, 3)), np.diag([1.0, 0.0, 2.0]), np.diag([1.0, -1e-12, 1.0]),
+             np.diag([1.0, -1e-6, 1.0]), np.array([[1.0, 2.0], [0.0, 1.0]]),
+             np.array([[np.nan, 0.0], [0.0, 1.0]]), np.array([[1.0, 1.0], [1.0, 1.0]])]
+    for _ in range(300):
+        n = int(rng.integers(1, 5))
+        a = rng.normal(size=(n, n))
+        rank = int(rng.integers(0, n + 1))
+        v = rng.normal(size=(n, rank))
+        cases += [a @ a.T, v @ v.T, 0.5 * (a + a.T), v @ v.T - 1e-3 * np.eye(n)]
+    kinds = {None: 0, "not finite": 0, "not symmetric": 0, "not positive semi-definite": 0}
+    for q in cases:
+        got = semidefinite_problem(q)
+        want = _reference_problem(q)
+        assert (got or "").split(" (")[0] == (want or ""), q
+        kinds[want] += 1
+    assert min(kinds.values()) >= 1  # every outcome was exercised
