@@ -36,8 +36,9 @@ import mmap
 import os
 import re
 import struct
+import threading
 import zlib
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -460,6 +461,58 @@ def _parse(cls: Any, body: bytes) -> Any:
     return cls.read(ReadDataStream(BytesIO(body)))
 
 
+class ChunkCache:
+    """Decompressed, CRC-checked chunks shared by the readers of one file in this process.
+
+    A replay reads its log with several readers at once (the event stream, the CAN bus, the
+    PTZ port, the camera, the truth): without sharing, each decompressed and checked every
+    chunk again (6 passes over the demo's 40 chunks). Keys are the file's identity (device,
+    inode, size, modification time in ns) and the chunk's offset, so that a file written or
+    replaced meanwhile is read afresh. Least recently used chunks go first beyond
+    ``max_bytes``; 0 turns the cache off. A chunk that fails its checks is not kept: each
+    reader reports it."""
+
+    def __init__(self, max_bytes: int = 16 * 1024 * 1024) -> None:
+        self.max_bytes = max_bytes
+        self._items: OrderedDict[tuple[int, ...], bytes] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    def get(self, key: tuple[int, ...]) -> bytes | None:
+        with self._lock:
+            data = self._items.get(key)
+            if data is None:
+                self.misses += 1
+                return None
+            self._items.move_to_end(key)
+            self.hits += 1
+            return data
+
+    def put(self, key: tuple[int, ...], data: bytes) -> None:
+        if len(data) > self.max_bytes:
+            return
+        with self._lock:
+            old = self._items.pop(key, None)
+            if old is not None:
+                self._bytes -= len(old)
+            self._items[key] = data
+            self._bytes += len(data)
+            while self._bytes > self.max_bytes:
+                _, dropped = self._items.popitem(last=False)
+                self._bytes -= len(dropped)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self._bytes = 0
+
+
+#: the process's shared cache (:class:`ChunkCache`): 16 MB, about 16 chunks of the recorder's
+#: size, enough for readers that move through a log together
+CHUNK_CACHE = ChunkCache()
+
+
 class McapFile:
     """One MCAP file opened for reading (a context manager). ``report`` is filled by the framing
     scan at open and completed as records are decoded."""
@@ -473,6 +526,8 @@ class McapFile:
             self._file.close()
             raise NotMcapError(f"{self.path}: cannot map file: {exc}") from exc
         self.size = len(self._mm)
+        st = os.fstat(self._file.fileno())
+        self._identity = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
         self.report = ReadReport(self.path, self.size)
         self.schemas: dict[int, SchemaInfo] = {}
         self.channels: dict[int, ChannelInfo] = {}
@@ -713,8 +768,18 @@ class McapFile:
     def _chunk_bytes(self, unit: _Unit) -> bytes:
         h = unit.chunk
         assert h is not None
-        mm = self._mm
         self.report.compression.add(h.compression or "none")
+        if h.compression == "":
+            return self._read_chunk(h)
+        key = (*self._identity, unit.offset)
+        data = CHUNK_CACHE.get(key)
+        if data is None:
+            data = self._read_chunk(h)
+            CHUNK_CACHE.put(key, data)
+        return data
+
+    def _read_chunk(self, h: ChunkHeader) -> bytes:
+        mm = self._mm
         stop = h.records_offset + h.records_length
         if h.compression != "zstd":
             payload = mm[h.records_offset:stop]
