@@ -156,7 +156,7 @@ def observation_set(msg: Any, log_ns: int, counts: StreamCounts) -> ObservationS
         if not (math.isfinite(z[0]) and math.isfinite(z[1])):
             counts.dropped["observation: non-finite range or bearing"] += 1
             continue
-        if not (np.all(np.isfinite(c)) and abs(c[0, 1] - c[1, 0]) <= 1e-9 * np.max(np.abs(c))
+        if not (np.isfinite(c).all() and abs(c[0, 1] - c[1, 0]) <= 1e-9 * np.max(np.abs(c))
                 and c[0, 0] > 0.0 and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] > 0.0):
             counts.dropped["observation: covariance not positive definite"] += 1
             continue

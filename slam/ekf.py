@@ -371,7 +371,7 @@ class EkfSlam:
         k = control.shape[0] if control.ndim == 1 else -1
         if q.shape != (k, k):
             raise ModelError(f"control_cov must be ({k}, {k}), got {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise ModelError("control_cov must be finite")
         if dt_s is None:
             if getattr(self.motion, "needs_dt_s", True):
@@ -642,7 +642,7 @@ class EkfSlam:
         n = self.x.shape[0]
         if p.shape != (n, n):
             raise CovarianceError(f"covariance is {p.shape} for a state of {n}")
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise CovarianceError("covariance has non-finite entries")
         scale = max(1.0, float(np.max(np.abs(p))))
         asym = float(np.max(np.abs(p - p.T)))

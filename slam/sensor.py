@@ -71,7 +71,7 @@ def compose(pose: np.ndarray, mount: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def check_mount(mount_pose: np.ndarray | tuple[float, float, float], where: str) -> np.ndarray:
     """The mount as a finite (3,) float array, else :class:`ModelError` naming ``where``."""
     m = np.asarray(mount_pose, dtype=float)
-    if m.shape != (3,) or not np.all(np.isfinite(m)):
+    if m.shape != (3,) or not np.isfinite(m).all():
         raise ModelError(
             f"{where} must be a finite (x_m, y_m, yaw_rad), got {np.asarray(mount_pose)!r}"
         )

@@ -356,7 +356,7 @@ def calibrate_noise(
         corr = float(cov[0, 1] / (sd[0] * sd[1]))
     except np.linalg.LinAlgError:
         sd, corr = np.array([math.inf, math.inf]), math.nan
-    if not np.all(np.isfinite(sd)):
+    if not np.isfinite(sd).all():
         sd, corr = np.array([math.inf, math.inf]), math.nan
     z = float(chi2_ppf(CONFIDENCE, 1) ** 0.5)  # 1.96
     after = totals(u)

@@ -145,7 +145,7 @@ class WorldConfig:
             a = np.asarray(pts)
             if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] == 0:
                 raise ExperimentConfigError(f"{name} must be (n >= 1, 2), got shape {a.shape}")
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():
                 raise ExperimentConfigError(f"{name} must be finite")
         if self.landmarks is None and not self.density_per_km2 > 0.0:
             raise ExperimentConfigError(

@@ -48,7 +48,7 @@ class Trajectory:
             raise ModelError(f"{t.shape[0]} stamps for {p.shape[0]} poses")
         if t.size > 1 and np.any(np.diff(t) < 0):
             raise ModelError("trajectory stamps must be in non-decreasing order")
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ModelError("trajectory poses must be finite")
         object.__setattr__(self, "stamps_ns", t)
         object.__setattr__(self, "poses", p)

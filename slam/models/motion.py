@@ -76,7 +76,7 @@ def _check(pose: np.ndarray, control: np.ndarray, dt_s: float, k: int) -> tuple[
         raise ModelError(f"pose must have shape (3,), got {pose.shape}")
     if control.shape != (k,):
         raise ModelError(f"control must have shape ({k},), got {control.shape}")
-    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(control))):
+    if not (np.isfinite(pose).all() and np.isfinite(control).all()):
         raise ModelError("pose and control must be finite")
     if not (math.isfinite(dt_s) and dt_s >= 0.0):
         raise ModelError(f"dt_s must be finite and >= 0, got {dt_s}")

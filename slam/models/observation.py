@@ -89,7 +89,7 @@ class SensorFov:
 
 def _pose(pose: np.ndarray) -> np.ndarray:
     pose = np.asarray(pose, dtype=float)
-    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+    if pose.shape != (3,) or not np.isfinite(pose).all():
         raise ModelError(f"pose must be a finite (3,) array, got shape {pose.shape}")
     return pose
 
