@@ -14,6 +14,11 @@ core); best of N by wall time; peak RSS of the process. Modes: ``read`` (every r
 from one pass, as ``hil demo``). Stages: decode (CAN and PTZ replay, image records, JPEG
 decode), perception (markers, blobs, robot frame), association, EKF (prediction, update,
 landmark management), write (the output MCAP, frames copied), other (the loop, reading).
+
+The host's speed moves by up to 1.5x within minutes here, so each ``memory`` run also measures
+a machine reference right after itself, in the same process: plain OpenCV JPEG decode + grey +
+``detectMarkers`` per frame, the yardstick the issue states (3.4 ms a frame on its machine).
+The replay's CPU time is also printed in those units, and as x real time at the issue's speed.
 """
 
 from __future__ import annotations
@@ -31,6 +36,35 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import parser  # noqa: E402
 
 GROUPS = ("decode", "perception", "association", "ekf", "write", "other")
+#: the issue's figure for this machine class: JPEG decode plus marker detection per frame
+ISSUE_REFERENCE_MS = 3.4
+
+
+def reference_ms(path: str, frames: int = 300) -> float:
+    """This machine's speed now, by the issue's yardstick: CPU ms per frame of a plain
+    ``cv2.imdecode`` (colour) + ``cv2.cvtColor`` (grey) + ``ArucoDetector.detectMarkers``
+    (DICT_6X6_250, OpenCV's default parameters) over the log's first ``frames`` frames; fixed
+    code, independent of the project's own perception. Best of 3 passes."""
+    import cv2
+    import numpy as np
+
+    from logs import read_messages
+
+    blobs: list[np.ndarray] = []
+    with read_messages([path], topics=["/camera/image"]) as stream:
+        for rec in stream:
+            blobs.append(np.frombuffer(rec.decode().data, dtype=np.uint8))
+            if len(blobs) >= frames:
+                break
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250),
+                                  cv2.aruco.DetectorParameters())
+    best = float("inf")
+    for _ in range(3):
+        c0 = time.process_time()
+        for b in blobs:
+            det.detectMarkers(cv2.cvtColor(cv2.imdecode(b, cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY))
+        best = min(best, (time.process_time() - c0) / max(1, len(blobs)) * 1e3)
+    return best
 
 
 def child(path: str, mode: str, tmp: str) -> None:
@@ -74,6 +108,8 @@ def child(path: str, mode: str, tmp: str) -> None:
     out["wall_s"] = time.perf_counter() - t0
     out["cpu_s"] = time.process_time() - c0
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if mode == "memory":  # the machine's speed right after the run, by the same process
+        out["reference_ms"] = reference_ms(path)
     print(json.dumps(out))
 
 
@@ -138,6 +174,13 @@ def main() -> None:
         w, c = mem["stages"].get(g, (0.0, 0.0))
         print(f"  {g:12s} {w:7.2f} {c:7.2f} {dur / max(w, 1e-9):19.1f} "
               f"{dur / max(c, 1e-9):18.1f}")
+    ref = float(mem["reference_ms"])
+    scale = ISSUE_REFERENCE_MS / ref
+    print(f"machine reference (JPEG decode + grey + detectMarkers, plain OpenCV): {ref:.2f} ms "
+          f"a frame now against the issue's {ISSUE_REFERENCE_MS} ms; the replay costs "
+          f"{mem['cpu_s'] / (ref / 1e3) / dur:.1f} such frames per second of log, i.e. "
+          f"{dur / (mem['cpu_s'] * scale):.1f}x real time (CPU) at the issue's machine speed "
+          "(target 10x)")
     print(f"\nthrough a temporary decoded file: hil perceive {via['perceive_s']:.2f} s "
           f"({via['perceive_cpu_s']:.2f} s CPU) + hil replay {via['replay_s']:.2f} s "
           f"({via['replay_cpu_s']:.2f} s CPU) = {via['wall_s']:.2f} s wall, {via['cpu_s']:.2f} s "

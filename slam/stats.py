@@ -12,10 +12,11 @@ tests/slam/test_stats.py checks all three against the libraries themselves.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.special import gammaincinv
 
 
-def chi2_ppf(p: float | np.ndarray, dof: float | np.ndarray) -> np.ndarray:
+def chi2_ppf(p: ArrayLike, dof: ArrayLike) -> np.ndarray:
     """The chi-square quantile ``scipy.stats.chi2.ppf(p, dof)`` (NaN where it is NaN)."""
     p_a = np.asarray(p, dtype=float)
     k = np.asarray(dof, dtype=float)
@@ -24,8 +25,7 @@ def chi2_ppf(p: float | np.ndarray, dof: float | np.ndarray) -> np.ndarray:
     return np.where((k > 0) & (p_a >= 0.0) & (p_a <= 1.0), out, np.nan)
 
 
-def gamma_ppf(q: float | np.ndarray, shape: float | np.ndarray,
-              scale: float | np.ndarray = 1.0) -> np.ndarray:
+def gamma_ppf(q: ArrayLike, shape: ArrayLike, scale: ArrayLike = 1.0) -> np.ndarray:
     """The gamma quantile ``scipy.stats.gamma.ppf(q, shape, scale=scale)`` (NaN where it is
     NaN)."""
     q_a = np.asarray(q, dtype=float)
@@ -36,7 +36,7 @@ def gamma_ppf(q: float | np.ndarray, shape: float | np.ndarray,
     return np.where((a > 0) & (s > 0) & (q_a >= 0.0) & (q_a <= 1.0), out, np.nan)
 
 
-def nees(errors: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+def nees(errors: ArrayLike, covariances: ArrayLike) -> np.ndarray:
     """``e_k^T P_k^-1 e_k`` for each row of ``errors`` (K, n) with ``covariances`` (K, n, n):
     what ``filterpy.stats.NEES(errors, 0, covariances)`` gives, without its loop in Python."""
     e = np.asarray(errors, dtype=float)

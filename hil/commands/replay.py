@@ -311,7 +311,12 @@ def replay_runs(
             times[k] += v
         for k, v in field.cpu_s.items():
             cpu[k] += v
-    true_lms = _true_landmarks(log) if "/groundtruth/landmarks" in topics else {}
+    if "/groundtruth/landmarks" not in topics:
+        true_lms: dict[int, tuple[float, float]] = {}
+    elif field is not None:  # the stages read them on their pass
+        true_lms = field.true_landmarks_xy
+    else:
+        true_lms = _true_landmarks(log)
     out_results = []
     for (da, _), st, run_log in zip(runs, slam_stages, logs):
         score = score_run(run_log, truth)

@@ -685,6 +685,11 @@ class FieldReplay:
         """Per perceived frame: (stamp_ns, pan_rad, tilt_rad, zoom, pan_std_rad) it was given."""
         return self._fp.frame_pointing
 
+    @property
+    def true_landmarks_xy(self) -> dict[int, tuple[float, float]]:
+        """The true landmarks (id -> x, y) the log's ``/groundtruth/landmarks`` gave so far."""
+        return {k: (v.x_m, v.y_m) for k, v in self._fp.truth_landmarks.items()}
+
     def fault_counts(self) -> dict[str, int]:
         """One number per kind of fault (what the command's summary prints)."""
         f = self.faults or self._fault_report()
