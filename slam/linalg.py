@@ -53,16 +53,19 @@ def blocks2(p: np.ndarray, first: np.ndarray) -> np.ndarray:
 
 def semidefinite_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:
     """Why the square matrix ``q`` is not a covariance (finite, symmetric and positive
-    semi-definite to ``rtol`` of its largest entry), or None when it is one. A Cholesky
-    factorisation that succeeds settles the common case; only a matrix it refuses (singular or
-    indefinite) pays for the eigenvalues (a motion step is checked at 100 Hz)."""
+    semi-definite to ``rtol`` of its largest entry: smallest eigenvalue >= -rtol * scale), or
+    None when it is one. A Cholesky factorisation of ``q + rtol * scale * I`` that succeeds
+    settles the common cases, singular ones included (an odometry covariance has rank 2):
+    its smallest eigenvalue is then above ``-rtol * scale`` to rounding (1e-16 of the scale).
+    Only a matrix it refuses pays for the eigenvalues, which decide as before (a motion step
+    is checked at 100 Hz)."""
     if not np.isfinite(q).all():
         return "not finite"
     scale = max(1e-300, float(abs(q).max(initial=0.0)))
     if float(abs(q - q.T).max(initial=0.0)) > rtol * scale:
         return "not symmetric"
     try:
-        np.linalg.cholesky(q)
+        np.linalg.cholesky(q + (rtol * scale) * np.eye(q.shape[0]))
         return None
     except np.linalg.LinAlgError:
         w = float(np.linalg.eigvalsh(0.5 * (q + q.T))[0]) if q.size else 0.0

@@ -74,8 +74,9 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise ConfigFileError(f"{cfg}: {exc}") from None
     check_output(out, force=args.force, inputs=inputs)
-    if not log.is_file():
-        raise ConfigFileError(f"{log}: no such file")
+    from logs.reader import open_checked
+
+    open_checked(log)  # a missing file, a directory, an empty or non-MCAP file: one line
     with atomic_output(out, force=args.force, inputs=inputs) as tmp:
         replay = perceive_to_mcap(log, tmp, overrides=overrides,
                                   blobs=False if args.no_blobs else None)

@@ -420,8 +420,9 @@ def run(args: argparse.Namespace) -> int:
     log, out = Path(args.log), Path(args.out)
     if out.suffix.lower() != ".mcap":
         raise ConfigFileError(f"{out}: output must be a .mcap file")
-    if not log.is_file():
-        raise ConfigFileError(f"{log}: no such file")
+    from logs.reader import open_checked
+
+    open_checked(log)  # a missing file, a directory, an empty or non-MCAP file: one line
     from hil.pipeline.slam_stage import parse_window
     from hil.stream import LANDMARKS_TOPIC
 

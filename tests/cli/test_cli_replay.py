@@ -241,6 +241,22 @@ def test_a_log_with_raw_topics_only_is_refused_in_one_line(
     assert "no /odometry/wheels" not in err
 
 
+@pytest.mark.parametrize("command", ["replay", "perceive"])
+def test_an_input_that_is_no_log_is_named_in_one_line(
+    command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    (tmp_path / "text.mcap").write_text("hello\n")
+    cases = {"missing.mcap": "no such file", ".": "is a directory, not an MCAP file",
+             "empty.mcap": "empty file (0 bytes), not MCAP", "text.mcap": "not an MCAP file"}
+    for name, why in cases.items():
+        out = tmp_path / "out.mcap"
+        assert main([command, str(tmp_path / name), "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and why in err[0], (name, err)
+        assert not out.exists()
+
+
 def test_a_log_without_truth_or_ids_is_scored_by_nis_only(tmp_path: Path) -> None:
     log = tmp_path / "bare.mcap"
     write_log(log, seconds=10.0, truth=False, ids=False)
