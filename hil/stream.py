@@ -139,7 +139,8 @@ def odometry_step(msg: Any, log_ns: int, counts: StreamCounts) -> MotionStep | N
     if getattr(msg, "unbridged_gap_s", 0.0) > 0.0:
         counts.odometry_gaps += 1
     counts.odometry += 1
-    return MotionStep(_stamp(msg.stamp_ns, log_ns, counts), u, 0.5 * (q + q.T))
+    # checked above as the constructor would (the stamp is an int): not again
+    return MotionStep.prechecked(_stamp(msg.stamp_ns, log_ns, counts), u, 0.5 * (q + q.T))
 
 
 def observation_set(msg: Any, log_ns: int, counts: StreamCounts) -> ObservationSet | None:

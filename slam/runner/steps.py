@@ -75,6 +75,20 @@ class MotionStep:
         if self.dt_s is not None and not (math.isfinite(self.dt_s) and self.dt_s >= 0.0):
             raise StreamError(f"MotionStep.dt_s must be finite and >= 0, got {self.dt_s!r}")
 
+    @classmethod
+    def prechecked(cls, stamp_ns: int, control: np.ndarray, control_cov: np.ndarray
+                   ) -> MotionStep:
+        """A step made without the checks, for a caller that has just made the same ones
+        (an int stamp, a finite float (k,) control, a finite symmetric positive semi-definite
+        float (k, k) covariance): ``hil.stream.odometry_step`` at 100 Hz. Anything else must
+        use the constructor."""
+        step = object.__new__(cls)
+        object.__setattr__(step, "stamp_ns", stamp_ns)
+        object.__setattr__(step, "control", control)
+        object.__setattr__(step, "control_cov", control_cov)
+        object.__setattr__(step, "dt_s", None)
+        return step
+
 
 @dataclass(frozen=True)
 class ObservationSet:

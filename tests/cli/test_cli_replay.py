@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 
 from hil.cli import main
 from hil.commands.replay import Pacer, replay
-from hil.stream import StreamCounts, read_steps
+from hil.stream import StreamCounts, odometry_step, read_steps
 from logs import Recorder, read_messages
 from logs.schemas import CanFrame, LandmarkObservation, LandmarkObservations, WheelOdometry
 from slam.runner import MotionStep, ObservationSet
@@ -299,3 +299,24 @@ def test_pacer_sleeps_at_the_rate() -> None:
     fast.wait(0)
     fast.wait(10**12)
     assert len(slept) == 1
+
+
+def test_odometry_steps_made_without_a_second_check_are_what_the_constructor_makes() -> None:
+    counts = StreamCounts()
+    rank2 = (1e-4, 2e-5, 0.0, 2e-5, 4e-6, 0.0, 0.0, 0.0, 0.0)  # singular, as a real increment's
+    cases = [WheelOdometry(T0_NS + 1, dx_m=0.01, dy_m=1e-4, dtheta_rad=0.002, covariance=rank2),
+             WheelOdometry(T0_NS + 2, dx_m=0.02, covariance=(1e-4, 0, 0, 0, 1e-4, 0, 0, 0, 1e-5)),
+             WheelOdometry(0, dx_m=0.0)]  # no stamp: the log time; zero covariance
+    for k, msg in enumerate(cases):
+        s = odometry_step(msg, T0_NS + 100 + k, counts)
+        assert s is not None
+        checked = MotionStep(s.stamp_ns, s.control, s.control_cov)  # the constructor agrees
+        assert type(s.stamp_ns) is int and s.stamp_ns == checked.stamp_ns
+        assert s.control.dtype == float and np.array_equal(s.control, checked.control)
+        assert s.control_cov is not None and checked.control_cov is not None
+        assert np.array_equal(s.control_cov, checked.control_cov) and s.dt_s is None
+    assert cases[2].stamp_ns == 0 and counts.stamps_from_log_time == 1
+    assert counts.zero_odometry_cov == 1 and counts.odometry == 3
+    bad = WheelOdometry(T0_NS, covariance=(1.0, 0, 0, 0, -1.0, 0, 0, 0, 1.0))
+    assert odometry_step(bad, T0_NS, counts) is None
+    assert counts.dropped["odometry: covariance not positive semi-definite"] == 1

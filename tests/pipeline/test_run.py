@@ -237,9 +237,14 @@ def test_a_head_gone_for_good_leaves_the_odometry_pose(
                                                 (signal.SIGHUP, 129, "SIGHUP")])
 def test_signals_close_the_log(tmp_path: Path, sig: int, rc: int, name: str) -> None:
     out = tmp_path / "sig.mcap"
+    def default_sigint() -> None:
+        # a shell starts background jobs with SIGINT ignored, and the child would inherit it
+        # (Python then installs no Ctrl-C handler): the test runs as a terminal would
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "-o", str(out),
                              "--duration", "120"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
     try:
         assert proc.stderr is not None
         deadline = time.monotonic() + 60
