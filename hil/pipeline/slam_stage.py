@@ -58,6 +58,7 @@ from slam import OdometryIncrementModel, RangeBearingModel, SectorFov
 from slam.association.prediction import CHI2_2_GATE
 from slam.errors import SlamError
 from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, Trajectory, associate_by_time
+from slam.linalg import blocks2
 from slam.policy import DEFAULT_JACOBIANS
 from slam.runner import (
     Decision,
@@ -338,7 +339,7 @@ class SlamStage:
         assert runner is not None
         ekf = runner.ekf
         slots = runner.book.confirmed_slots()
-        covs = np.array([ekf.landmark_cov(int(j)) for j in slots]).reshape(-1, 2, 2)
+        covs = blocks2(ekf.P, ekf.landmark_rows(slots))  # each landmark's 2 x 2 block
         if d.windowed:
             z, noise, true_ids = self._window_observations(d)
             pairs, new, discarded = list(d.pairs), list(d.new), list(d.discarded)
