@@ -22,6 +22,7 @@ T0 = 1_700_000_000_000_000_000
 def fresh_cache() -> Iterator[None]:
     CHUNK_CACHE.clear()
     hits, misses = CHUNK_CACHE.hits, CHUNK_CACHE.misses
+    CHUNK_CACHE.hits = CHUNK_CACHE.misses = 0  # this test's own counts
     yield
     CHUNK_CACHE.clear()
     CHUNK_CACHE.hits, CHUNK_CACHE.misses = hits, misses
