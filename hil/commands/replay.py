@@ -44,6 +44,13 @@ if TYPE_CHECKING:
 METHODS = ("lsda", "jcbb", "nn", "known")
 
 
+#: zstd level of OUT's chunks. OUT is mostly the copied JPEG frames, which zstd cannot shrink:
+#: on the demo's OUT, level 1 compresses the frames at 297 MB/s to 0.962 of their size and the
+#: rest at 622 MB/s to 0.081, level 3 (the recorder's default) at 113 MB/s to 0.953 and at
+#: 348 MB/s to 0.077: level 1 saves about 0.2 s of a replay; the demo's OUT is 36.3 MB against
+#: 35.7 MB (1.8 % larger), with the same messages
+OUT_COMPRESSION_LEVEL = 1
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "replay", help="EKF-SLAM over the odometry and landmark topics of a log",
@@ -282,7 +289,7 @@ def replay_runs(
     with limits, ExitStack() as files:
         for i, (da, out) in enumerate(runs):
             rec = files.enter_context(Recorder(
-                out, overwrite=True, mode="offline",
+                out, overwrite=True, mode="offline", compression_level=OUT_COMPRESSION_LEVEL,
                 metadata={"source": log.name, "method": da, "filter": jacobians,
                           "management": "on" if management else "off",
                           "window": window_spec(win),
