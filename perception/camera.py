@@ -75,6 +75,9 @@ class CameraModel:
     height_px: int
     distortion_model: str = "plumb_bob"
     source: str | None = field(default=None, compare=False)
+    _coeffs: np.ndarray | None = field(init=False, repr=False, compare=False)
+    _f: np.ndarray = field(init=False, repr=False, compare=False)
+    _c: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         src = self.source
@@ -120,6 +123,13 @@ class CameraModel:
         object.__setattr__(self, "D", _readonly(D))
         object.__setattr__(self, "width_px", int(self.width_px))
         object.__setattr__(self, "height_px", int(self.height_px))
+        # OpenCV's 8 coefficients (k1 k2 p1 p2 k3 k4 k5 k6), zero-padded, for the numpy
+        # projection of the non-fisheye models; None when there is no distortion at all
+        coeffs = np.zeros(8)
+        coeffs[: D.size] = D
+        object.__setattr__(self, "_coeffs", None if not np.any(D) else coeffs)
+        object.__setattr__(self, "_f", np.array([K[0, 0], K[1, 1]]))
+        object.__setattr__(self, "_c", np.array([K[0, 2], K[1, 2]]))
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -167,23 +177,41 @@ class CameraModel:
         return out
 
     def project_normalized(self, xy_n: np.ndarray) -> np.ndarray:
-        """(N, 2) undistorted normalised coordinates (x/z, y/z) -> (N, 2) distorted pixels."""
+        """(N, 2) undistorted normalised coordinates (x/z, y/z) -> (N, 2) distorted pixels.
+
+        ``plumb_bob`` and ``rational_polynomial``: OpenCV's ``projectPoints`` formulas in numpy
+        (the same operations in the same order: within 1e-12 px of OpenCV, which like this
+        ignores the skew K[0, 1]); ``kannala_brandt``: ``cv2.fisheye.projectPoints``."""
         xy = np.asarray(xy_n, dtype=np.float64).reshape(-1, 2)
         if xy.shape[0] == 0:
             return np.zeros((0, 2))
-        pts = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1).reshape(-1, 1, 3)
-        zero = np.zeros(3)
         if self.is_fisheye:
+            pts = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1).reshape(-1, 1, 3)
+            zero = np.zeros(3)
             px, _ = cv2.fisheye.projectPoints(pts, zero, zero, self.K, self.D)
-        else:
-            px, _ = cv2.projectPoints(pts, zero, zero, self.K, self.D)
-        return np.asarray(px, dtype=np.float64).reshape(-1, 2)
+            return np.asarray(px, dtype=np.float64).reshape(-1, 2)
+        k = self._coeffs
+        if k is None:
+            return xy * self._f + self._c
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        r4 = r2 * r2
+        r6 = r4 * r2
+        a1 = 2 * x * y
+        cdist = 1 + k[0] * r2 + k[1] * r4 + k[4] * r6
+        icdist2 = 1.0 / (1 + k[5] * r2 + k[6] * r4 + k[7] * r6)
+        out = np.empty_like(xy)
+        out[:, 0] = x * cdist * icdist2 + k[2] * a1 + k[3] * (r2 + 2 * x * x)
+        out[:, 1] = y * cdist * icdist2 + k[2] * (r2 + 2 * y * y) + k[3] * a1
+        return out * self._f + self._c
 
     def normalize(self, pixels: np.ndarray) -> np.ndarray:
         """(N, 2) distorted pixels -> (N, 2) undistorted normalised coordinates (x/z, y/z)."""
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
         if px.shape[0] == 0:
             return np.zeros((0, 2))
+        if not self.is_fisheye and self._coeffs is None:
+            return (px.reshape(-1, 2) - self._c) / self._f  # a pinhole: no iteration
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_MAX_ITERATIONS,
                 UNDISTORT_EPS)
         if self.is_fisheye:
@@ -213,10 +241,33 @@ class CameraModel:
         return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
     def pixel_jacobian(self, xy_n: np.ndarray, step: float = 1e-6) -> np.ndarray:
-        """(N, 2, 2) d(pixel)/d(normalised) at undistorted normalised points (central
-        differences; the distortion polynomials are smooth, so the error is ~1e-8 relative)."""
+        """(N, 2, 2) d(pixel)/d(normalised) at undistorted normalised points: analytic for
+        ``plumb_bob`` and ``rational_polynomial`` (the derivative of :meth:`project_normalized`'s
+        polynomials), central differences of ``step`` for ``kannala_brandt`` (the distortion
+        polynomial is smooth, so their error is ~1e-8 relative)."""
         xy = np.asarray(xy_n, dtype=np.float64).reshape(-1, 2)
         n = xy.shape[0]
+        k = self._coeffs
+        if not self.is_fisheye:
+            jac = np.zeros((n, 2, 2))
+            if k is None:
+                jac[:, 0, 0], jac[:, 1, 1] = self._f[0], self._f[1]
+                return jac
+            x, y = xy[:, 0], xy[:, 1]
+            r2 = x * x + y * y
+            r4 = r2 * r2
+            num = 1 + k[0] * r2 + k[1] * r4 + k[4] * r2 * r4
+            inv_den = 1.0 / (1 + k[5] * r2 + k[6] * r4 + k[7] * r2 * r4)
+            radial = num * inv_den
+            # d radial / d r2
+            d_radial = ((k[0] + 2 * k[1] * r2 + 3 * k[4] * r4)
+                        - radial * (k[5] + 2 * k[6] * r2 + 3 * k[7] * r4)) * inv_den
+            xy2 = 2 * x * y * d_radial
+            jac[:, 0, 0] = radial + 2 * x * x * d_radial + 2 * k[2] * y + 6 * k[3] * x
+            jac[:, 0, 1] = xy2 + 2 * k[2] * x + 2 * k[3] * y
+            jac[:, 1, 0] = xy2 + 2 * k[2] * x + 2 * k[3] * y
+            jac[:, 1, 1] = radial + 2 * y * y * d_radial + 6 * k[2] * y + 2 * k[3] * x
+            return jac * self._f[None, :, None]
         probes = np.concatenate(
             [xy + [step, 0], xy - [step, 0], xy + [0, step], xy - [0, step]], axis=0
         )

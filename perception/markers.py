@@ -31,7 +31,7 @@ from perception._frames import check_frame, to_gray
 from perception.camera import CameraModel, _open_storage
 from perception.detection import Detection, Extraction, GatedDetection
 from perception.errors import DetectorConfigError
-from perception.refine import line_corner_covariance, refine_corners_lines
+from perception.refine import line_corner_covariances, refine_corners_lines
 
 #: corner refinement names -> OpenCV's enum
 REFINEMENTS: dict[str, int] = {
@@ -47,6 +47,8 @@ REFINEMENTS: dict[str, int] = {
 LEGACY_PARAM_KEYS = frozenset(
     {"adaptiveThreshWinSize", "minMarkerDistance", "cameraMotionSpeed", "useGlobalThreshold"}
 )
+
+_NEXT = np.array([1, 2, 3, 0])  # the next corner of a marker (clockwise)
 
 #: Gauss-Newton steps after IPPE (it converges in 1-2 from IPPE's start)
 GN_STEPS = 3
@@ -272,33 +274,90 @@ class MarkerPose:
     alt_probability: float = 0.0
 
 
+def rodrigues(rvecs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrices (M, 3, 3) of Rodrigues vectors (M, 3), and their derivatives
+    (M, 3, 3, 3): ``[m, i]`` = d R / d rvec_i (Gallego and Yezzi's closed form,
+    ``(r_i [r]x + [r x (I - R) e_i]x) R / |r|^2``; ``[e_i]x`` at |r| < 1e-8)."""
+    r = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
+    m = r.shape[0]
+    theta = np.sqrt((r * r).sum(axis=1))
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    k = r / safe[:, None]
+    cos, sin = np.cos(theta), np.sin(theta)
+    kx = np.zeros((m, 3, 3))
+    kx[:, _SKEW_ROW, _SKEW_COL] = k[:, _SKEW_IDX] * _SKEW_SIGN
+    R = (cos[:, None, None] * _EYE3 + (1 - cos)[:, None, None] * (k[:, :, None] * k[:, None, :])
+         + sin[:, None, None] * kx)
+    # v_i = r x ((I - R) e_i): the columns of (I - R), crossed with r
+    v = np.cross(r[:, None, :], np.swapaxes(_EYE3 - R, 1, 2))  # (M, 3 (i), 3)
+    A = np.zeros((m, 3, 3, 3))
+    A[:, :, _SKEW_ROW, _SKEW_COL] = (r[:, :, None] * r[:, None, _SKEW_IDX]
+                                     + v[:, :, _SKEW_IDX]) * _SKEW_SIGN
+    dR = A @ R[:, None] / (safe**2)[:, None, None, None]
+    if np.any(small):
+        R[small] = _EYE3 + np.einsum("mk,kab->mab", r[small], _GEN)
+        dR[small] = _GEN
+    return R, dR
+
+
+#: the cross-product matrix [a]x: entries (row, col) = sign * a[idx]
+_SKEW_ROW = np.array([0, 0, 1, 1, 2, 2])
+_SKEW_COL = np.array([1, 2, 0, 2, 0, 1])
+_SKEW_IDX = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+_EYE3 = np.eye(3)
+#: [e_i]x, the generators of rotations: d R / d rvec_i at rvec = 0
+_GEN = np.zeros((3, 3, 3))
+_GEN[:, _SKEW_ROW, _SKEW_COL] = _EYE3[:, _SKEW_IDX] * _SKEW_SIGN
+
+
+def project_pose(obj: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised projections (M, 8) (x0, y0, x1, ...) of the object points ``obj`` (P, 3)
+    under poses (M, 6) (rvec, tvec), and their closed-form Jacobian (M, 2P, 6) in the pose."""
+    R, dR = rodrigues(poses[:, :3])
+    X = obj @ np.swapaxes(R, 1, 2) + poses[:, None, 3:]  # (M, P, 3)
+    iz = 1.0 / X[..., 2]
+    xy = X[..., :2] * iz[..., None]  # (M, P, 2)
+    # d xy / d X = [[1, 0, -x], [0, 1, -y]] / Z
+    dX = np.empty(X.shape[:2] + (3, 6))  # (M, P, 3 (X), 6)
+    dX[..., :3] = np.einsum("mirc,pc->mpri", dR, obj)
+    dX[..., 3:] = _EYE3
+    J = (dX[..., :2, :] - xy[..., None] * dX[..., 2:3, :]) * iz[..., None, None]
+    m, p = xy.shape[:2]
+    return xy.reshape(m, 2 * p), J.reshape(m, 2 * p, 6)
+
+
 def _gauss_newton(
-    obj: np.ndarray, target: np.ndarray, W: np.ndarray, pose: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, float, np.ndarray] | None:
-    """Weighted Gauss-Newton from ``pose`` (rvec, tvec): (pose, info = J^T W J, cost, the
-    projected normalised corners), or None when singular."""
-    eye = np.eye(3)
+    obj: np.ndarray, target: np.ndarray, W: np.ndarray, poses: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted Gauss-Newton of ``GN_STEPS`` steps from poses (M, 6) (rvec, tvec) for
+    targets (M, 8) with weights (M, 8, 8), all at once: (poses, info = J^T W J (M, 6, 6),
+    cost (M,), the projected normalised corners (M, 4, 2), ok (M,): False where the
+    information matrix was singular or the pose is not finite)."""
+    poses = np.array(poses, dtype=np.float64)
+    ok = np.ones(poses.shape[0], dtype=bool)
     for it in range(GN_STEPS + 1):
-        proj, jac = cv2.projectPoints(obj, pose[:3], pose[3:], eye, None)
-        J = np.asarray(jac)[:, :6]  # (8, 6): d(normalised corners) / d(rvec, tvec)
-        info = J.T @ W @ J
-        r = target - np.asarray(proj).reshape(8)
+        proj, J = project_pose(obj, poses)
+        JtW = np.swapaxes(J, 1, 2) @ W
+        info = JtW @ J
+        r = target - proj
         if it == GN_STEPS:
             break
+        g = (JtW @ r[:, :, None])[:, :, 0]
         try:
-            delta = np.linalg.solve(info, J.T @ W @ r)
+            delta = np.linalg.solve(info, g[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
-            return None
-        pose = pose + delta
-        if float(np.max(np.abs(delta))) < 1e-12:
-            proj, jac = cv2.projectPoints(obj, pose[:3], pose[3:], eye, None)
-            J = np.asarray(jac)[:, :6]
-            info = J.T @ W @ J
-            r = target - np.asarray(proj).reshape(8)
-            break
-    if not np.all(np.isfinite(pose)):
-        return None
-    return pose, info, float(r @ W @ r), np.asarray(proj).reshape(4, 2)
+            delta = np.zeros_like(g)
+            for k in range(poses.shape[0]):
+                try:
+                    delta[k] = np.linalg.solve(info[k], g[k])
+                except np.linalg.LinAlgError:
+                    ok[k] = False
+        poses = poses + delta
+    ok &= np.isfinite(poses).all(axis=1)
+    cost = (r[:, None, :] @ W @ r[:, :, None])[:, 0, 0]
+    return poses, info, cost, proj.reshape(-1, 4, 2), ok
 
 
 def estimate_marker_pose(
@@ -313,55 +372,110 @@ def estimate_marker_pose(
     the better one. The corner noise (pixels) has covariance ``corner_sigma_px**2 *
     corner_structure`` (8x8, order x0, y0, x1, ...; None = identity: iid corners), mapped to
     normalised coordinates through the lens at each corner. None when the geometry is
-    degenerate (no solution in front of the camera, or a singular information matrix)."""
-    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    n = camera.normalize(c)
+    degenerate (no solution in front of the camera, or a singular information matrix).
+    One marker of :func:`estimate_marker_poses`."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(1, 4, 2)
+    structure = None if corner_structure is None else np.asarray(
+        corner_structure, dtype=np.float64).reshape(1, 8, 8)
+    return estimate_marker_poses(c, camera, side_m, corner_sigma_px, structure)[0]
+
+
+def estimate_marker_poses(
+    corners_px: np.ndarray,
+    camera: CameraModel,
+    side_m: float,
+    corner_sigma_px: float,
+    corner_structures: np.ndarray | None = None,
+) -> list[MarkerPose | None]:
+    """:func:`estimate_marker_pose` of N markers (N, 4, 2) at once (one frame's: the
+    undistortion, the Gauss-Newton steps of all their IPPE poses and the covariances are
+    array operations over all of them; only IPPE is a call per marker).
+    ``corner_structures`` (N, 8, 8) or None (identity for all)."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    N = c.shape[0]
+    out: list[MarkerPose | None] = [None] * N
+    if N == 0:
+        return out
+    n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
     obj = marker_object_points(side_m)
-    try:
-        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj, n.reshape(4, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
-        )
-    except cv2.error:
-        return None
-    A = camera.pixel_jacobian(n)  # (4, 2, 2): d(px) / d(normalised)
-    # weights: the inverse covariance of the normalised corners, per unit sigma^2:
-    # cov_n = A^-1 S A^-T with A block-diagonal, so W = A^T S^-1 A
-    Ab = np.zeros((8, 8))
-    for i in range(4):
-        Ab[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = A[i]
-    if corner_structure is None:
-        W = Ab.T @ Ab
-    else:
+    owner: list[int] = []
+    starts: list[np.ndarray] = []
+    for i in range(N):
         try:
-            W = Ab.T @ np.linalg.inv(corner_structure) @ Ab
+            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                obj, n[i].reshape(4, 1, 2), _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        except cv2.error:
+            continue
+        for k in range(int(count)):
+            owner.append(i)
+            starts.append(np.concatenate([np.asarray(rvecs[k]).reshape(3),
+                                          np.asarray(tvecs[k]).reshape(3)]))
+    if not starts:
+        return out
+    # weights: the inverse covariance of the normalised corners, per unit sigma^2:
+    # cov_n = A^-1 S A^-T with A block-diagonal (A_i = d px / d normalised), so W = A^T S^-1 A
+    A = camera.pixel_jacobian(n.reshape(-1, 2)).reshape(N, 4, 2, 2)
+    Ab = np.zeros((N, 8, 8))
+    Ab[:, _BLOCK_ROW, _BLOCK_COL] = A.reshape(N, 16)
+    usable = np.ones(N, dtype=bool)
+    if corner_structures is None:
+        W = np.swapaxes(Ab, 1, 2) @ Ab
+    else:
+        S = np.asarray(corner_structures, dtype=np.float64).reshape(N, 8, 8)
+        try:
+            S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
-            return None
-    target = n.reshape(8)
-    fits = []
-    for k in range(int(count)):
-        start = np.concatenate([np.asarray(rvecs[k]).reshape(3), np.asarray(tvecs[k]).reshape(3)])
-        fit = _gauss_newton(obj, target, W, start)
-        if fit is not None and fit[0][5] > 0:
-            fits.append(fit)
-    if not fits:
-        return None
-    fits.sort(key=lambda f: f[2])
-    pose, info, cost, proj = fits[0]
-    info = info / corner_sigma_px**2
-    eig = np.linalg.eigvalsh(info)
-    if not np.all(np.isfinite(eig)) or eig[0] <= eig[-1] * 1e-14:
-        return None
-    cov = np.linalg.inv(info)
-    cov = 0.5 * (cov + cov.T)
-    reproj = camera.project_normalized(proj) - c
-    rms = float(np.sqrt(np.mean(np.sum(reproj**2, axis=1))))
-    alt_r = alt_t = None
-    p_alt = 0.0
-    if len(fits) > 1 and np.linalg.norm(fits[1][0] - pose) > 1e-6:
-        d_chi2 = (fits[1][2] - cost) / corner_sigma_px**2
-        p_alt = 1.0 / (1.0 + math.exp(min(0.5 * d_chi2, 700.0)))
-        alt_r, alt_t = fits[1][0][:3].copy(), fits[1][0][3:].copy()
-    return MarkerPose(pose[:3].copy(), pose[3:].copy(), cov, rms, alt_r, alt_t, p_alt)
+            S_inv = np.zeros_like(S)
+            for i in range(N):
+                try:
+                    S_inv[i] = np.linalg.inv(S[i])
+                except np.linalg.LinAlgError:
+                    usable[i] = False
+        W = np.swapaxes(Ab, 1, 2) @ S_inv @ Ab
+    own = np.array(owner)
+    keep = usable[own]
+    own = own[keep]
+    if own.size == 0:
+        return out
+    poses, info, cost, proj, ok = _gauss_newton(obj, n.reshape(N, 8)[own], W[own],
+                                                np.array(starts)[keep])
+    ok &= poses[:, 5] > 0
+    # per marker its fits, the better (lower cost) first
+    fits: list[list[int]] = [[] for _ in range(N)]
+    for f in np.nonzero(ok)[0]:
+        fits[own[f]].append(int(f))
+    best = np.array([sorted(f, key=lambda j: cost[j])[0] for f in fits if f], dtype=np.int64)
+    if best.size == 0:
+        return out
+    info_b = info[best] / corner_sigma_px**2
+    eig = np.linalg.eigvalsh(info_b)
+    good = np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] * 1e-14)
+    cov = np.full_like(info_b, np.nan)
+    if np.any(good):
+        inv = np.linalg.inv(info_b[good])
+        cov[good] = 0.5 * (inv + np.swapaxes(inv, 1, 2))
+    who = own[best]
+    reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
+    rms = np.sqrt(np.mean(np.sum(reproj**2, axis=2), axis=1))
+    for b, i in enumerate(who):
+        if not good[b]:
+            continue
+        order = sorted(fits[i], key=lambda j: cost[j])
+        pose = poses[order[0]]
+        alt_r = alt_t = None
+        p_alt = 0.0
+        if len(order) > 1 and np.linalg.norm(poses[order[1]] - pose) > 1e-6:
+            d_chi2 = (cost[order[1]] - cost[order[0]]) / corner_sigma_px**2
+            p_alt = 1.0 / (1.0 + math.exp(min(0.5 * d_chi2, 700.0)))
+            alt_r, alt_t = poses[order[1], :3].copy(), poses[order[1], 3:].copy()
+        out[i] = MarkerPose(pose[:3].copy(), pose[3:].copy(), cov[b], float(rms[b]),
+                            alt_r, alt_t, p_alt)
+    return out
+
+
+#: the 2x2 blocks of the 8x8 block-diagonal lens Jacobian: (row, col) of A[i, a, b]
+_BLOCK_ROW = np.array([2 * i + a for i in range(4) for a in range(2) for _ in range(2)])
+_BLOCK_COL = np.array([2 * i + b for i in range(4) for _ in range(2) for b in range(2)])
 
 
 def landmark_point(
@@ -477,11 +591,17 @@ class MarkerExtractor:
         rejected = 0
         for name, corners, ids, conf, n_rej, refined in self._detect(image, cam):
             rejected += n_rej
-            for k, (c, marker_id, cf) in enumerate(zip(corners, ids, conf)):
-                side_px = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
-                structure = line_corner_covariance(c) if refined[k] else None
-                pose = estimate_marker_pose(c, cam, s.marker_side_m, s.corner_sigma_px,
-                                            structure)
+            if not len(ids):
+                continue
+            sides = np.sqrt(((corners - corners[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
+            structures = None
+            if np.any(refined):
+                structures = np.broadcast_to(np.eye(8), (len(ids), 8, 8)).copy()
+                structures[refined] = line_corner_covariances(corners[refined])
+            poses = estimate_marker_poses(corners, cam, s.marker_side_m, s.corner_sigma_px,
+                                          structures)
+            for c, marker_id, cf, side, pose in zip(corners, ids, conf, sides, poses):
+                side_px = float(side)
                 if pose is None:
                     det = Detection("marker", name, int(marker_id), np.full(3, np.nan),
                                     np.full((3, 3), np.nan), c, side_px, math.nan, float(cf))

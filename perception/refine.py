@@ -36,6 +36,12 @@ MIN_CONTRAST = 20.0
 #: a refined corner farther than this from OpenCV's (in modules, plus 0.5 px) is refused
 MAX_SHIFT_MODULES = 0.5
 
+_U = np.linspace(-1.0, 1.0, SAMPLES)  # samples along a profile, in half search ranges
+_T = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)  # profiles along an edge
+_SXX_T = float(np.sum((_T - _T.mean()) ** 2))
+_NEXT = np.array([1, 2, 3, 0])  # the next corner (clockwise)
+_PREV = np.array([3, 0, 1, 2])
+
 
 def refine_corners_lines(
     gray: np.ndarray,
@@ -181,23 +187,33 @@ def line_corner_covariance(corners_px: np.ndarray) -> np.ndarray:
     the intersection of the two lines meeting there, so adjacent corners share an edge's
     offset error (a common shift: correlated) and its angle error (opposite shifts). Under
     this structure the marker's scale, hence its range, is better determined than under iid
-    corners of the same per-coordinate variance (about 2.5 times in standard deviation)."""
-    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    d = np.roll(c, -1, axis=0) - c
-    length = np.linalg.norm(d, axis=1)
-    d = d / length[:, None]
-    out = np.column_stack([d[:, 1], -d[:, 0]])
-    t = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)
-    sxx = length**2 * float(np.sum((t - t.mean()) ** 2))
-    var = np.concatenate([np.full(4, 1.0 / PROFILES), 1.0 / sxx])  # (delta_e, alpha_e)
-    M = np.zeros((8, 8))
-    for i in range(4):
-        e1, e2 = (i - 1) % 4, i
-        G = np.linalg.inv(np.array([out[e1], out[e2]]))  # corner shift from (u1, u2)
-        # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2
-        U = np.zeros((2, 8))
-        U[0, e1], U[0, 4 + e1] = 1.0, 0.5 * length[e1]
-        U[1, e2], U[1, 4 + e2] = 1.0, -0.5 * length[e2]
-        M[2 * i : 2 * i + 2] = G @ U
-    cov = M @ np.diag(var) @ M.T
-    return cov / float(np.mean(np.diag(cov)))
+    corners of the same per-coordinate variance (about 2.5 times in standard deviation).
+    One marker of :func:`line_corner_covariances`."""
+    return line_corner_covariances(np.asarray(corners_px, dtype=np.float64).reshape(1, 4, 2))[0]
+
+
+def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
+    """:func:`line_corner_covariance` of N markers (N, 4, 2) at once: (N, 8, 8)."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    n = c.shape[0]
+    d = c[:, _NEXT] - c
+    length = np.sqrt((d * d).sum(axis=2))  # (N, 4)
+    d = d / length[:, :, None]
+    # corner i joins edge e1 = i - 1 (ending there) and edge e2 = i (starting there); its
+    # shift from the edges' normal offsets (u1, u2) is G = [out_e1; out_e2]^-1, with the
+    # outward normal out = (dy, -dx): G = [[-dx2, dx1], [-dy2, dy1]] / det
+    d1, d2 = d[:, _PREV], d
+    det = d1[..., 1] * (-d2[..., 0]) - (-d1[..., 0]) * d2[..., 1]  # (N, 4)
+    g0 = np.stack([-d2[..., 0], -d2[..., 1]], axis=-1) / det[..., None]  # G[:, 0]: (N, 4, 2)
+    g1 = np.stack([d1[..., 0], d1[..., 1]], axis=-1) / det[..., None]  # G[:, 1]
+    # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2
+    M = np.zeros((n, 4, 2, 8))
+    corner = np.arange(4)
+    M[:, corner, :, _PREV] = np.swapaxes(g0, 0, 1)
+    M[:, corner, :, 4 + _PREV] = np.swapaxes(g0 * (0.5 * length[:, _PREV])[..., None], 0, 1)
+    M[:, corner, :, corner] += np.swapaxes(g1, 0, 1)
+    M[:, corner, :, 4 + corner] += np.swapaxes(g1 * (-0.5 * length)[..., None], 0, 1)
+    Mf = M.reshape(n, 8, 8)
+    var = np.concatenate([np.full((n, 4), 1.0 / PROFILES), 1.0 / (length**2 * _SXX_T)], axis=1)
+    cov = (Mf * var[:, None, :]) @ np.swapaxes(Mf, 1, 2)
+    return cov / np.trace(cov, axis1=1, axis2=2)[:, None, None] * 8.0
