@@ -277,39 +277,33 @@ class MarkerPose:
 def rodrigues(rvecs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrices (M, 3, 3) of Rodrigues vectors (M, 3), and their derivatives
     (M, 3, 3, 3): ``[m, i]`` = d R / d rvec_i (Gallego and Yezzi's closed form,
-    ``(r_i [r]x + [r x (I - R) e_i]x) R / |r|^2``; ``[e_i]x`` at |r| < 1e-8)."""
+    ``[r_i r + r x (I - R) e_i]x R / |r|^2``; ``[e_i]x`` at |r| < 1e-8)."""
     r = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
     m = r.shape[0]
     theta = np.sqrt((r * r).sum(axis=1))
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
     k = r / safe[:, None]
-    cos, sin = np.cos(theta), np.sin(theta)
-    kx = np.zeros((m, 3, 3))
-    kx[:, _SKEW_ROW, _SKEW_COL] = k[:, _SKEW_IDX] * _SKEW_SIGN
-    R = (cos[:, None, None] * _EYE3 + (1 - cos)[:, None, None] * (k[:, :, None] * k[:, None, :])
-         + sin[:, None, None] * kx)
-    # v_i = r x ((I - R) e_i): the columns of (I - R), crossed with r
-    v = np.cross(r[:, None, :], np.swapaxes(_EYE3 - R, 1, 2))  # (M, 3 (i), 3)
-    A = np.zeros((m, 3, 3, 3))
-    A[:, :, _SKEW_ROW, _SKEW_COL] = (r[:, :, None] * r[:, None, _SKEW_IDX]
-                                     + v[:, :, _SKEW_IDX]) * _SKEW_SIGN
-    dR = A @ R[:, None] / (safe**2)[:, None, None, None]
-    if np.any(small):
-        R[small] = _EYE3 + np.einsum("mk,kab->mab", r[small], _GEN)
+    cos, sin = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
+    kx = (k @ _GEN9).reshape(m, 3, 3)  # [k]x
+    R = cos * _EYE3 + (1 - cos) * (k[:, :, None] * k[:, None, :]) + sin * kx
+    # r x ((I - R) e_i) is column i of [r]x (I - R)
+    V = (kx * safe[:, None, None]) @ (_EYE3 - R)
+    w = r[:, :, None] * r[:, None, :] + np.swapaxes(V, 1, 2)  # (M, 3 (i), 3)
+    dR = ((w.reshape(m * 3, 3) @ _GEN9).reshape(m, 3, 3, 3) @ R[:, None]) / (
+        safe * safe)[:, None, None, None]
+    if small.any():
+        R[small] = _EYE3 + (r[small] @ _GEN9).reshape(-1, 3, 3)
         dR[small] = _GEN
     return R, dR
 
 
-#: the cross-product matrix [a]x: entries (row, col) = sign * a[idx]
-_SKEW_ROW = np.array([0, 0, 1, 1, 2, 2])
-_SKEW_COL = np.array([1, 2, 0, 2, 0, 1])
-_SKEW_IDX = np.array([2, 1, 2, 0, 1, 0])
-_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 _EYE3 = np.eye(3)
-#: [e_i]x, the generators of rotations: d R / d rvec_i at rvec = 0
-_GEN = np.zeros((3, 3, 3))
-_GEN[:, _SKEW_ROW, _SKEW_COL] = _EYE3[:, _SKEW_IDX] * _SKEW_SIGN
+#: [e_i]x, the generators of rotations (d R / d rvec_i at rvec = 0): [a]x = a @ _GEN9
+_GEN = np.array([[[0.0, 0, 0], [0, 0, -1], [0, 1, 0]],
+                 [[0.0, 0, 1], [0, 0, 0], [-1, 0, 0]],
+                 [[0.0, -1, 0], [1, 0, 0], [0, 0, 0]]])
+_GEN9 = _GEN.reshape(3, 9)
 
 
 def project_pose(obj: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

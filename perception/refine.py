@@ -41,6 +41,9 @@ _T = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)  # profiles along an 
 _SXX_T = float(np.sum((_T - _T.mean()) ** 2))
 _NEXT = np.array([1, 2, 3, 0])  # the next corner (clockwise)
 _PREV = np.array([3, 0, 1, 2])
+_MID = SAMPLES // 2
+_DIST = np.abs(np.arange(SAMPLES - 1) + 0.5 - _MID)  # a crossing's distance from the middle
+_FLIP = np.array([1.0, -1.0])
 
 
 def refine_corners_lines(
@@ -72,67 +75,64 @@ def refine_corners_lines(
 def _refine_once(
     gray: np.ndarray, c: np.ndarray, origin: np.ndarray, camera: CameraModel, modules: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One pass from corners ``c``; the shift limit is measured from ``origin``."""
+    """One pass from corners ``c``; the shift limit is measured from ``origin``. All edges of
+    all markers in one array pass (N markers: 4 N edges, 4 N K profiles, one ``cv2.remap``)."""
     n = c.shape[0]
-    ok = np.zeros(n, dtype=bool)
     if n == 0:
-        return c.copy(), ok
-    b = np.roll(c, -1, axis=1)
-    d = b - c
-    length = np.linalg.norm(d, axis=2)  # (N, 4)
+        return c.copy(), np.zeros(0, dtype=bool)
+    edge = c[:, _NEXT] - c  # (N, 4, 2): from corner i to corner i + 1
+    length = np.sqrt((edge * edge).sum(axis=2))  # (N, 4)
     module = length.mean(axis=1) / modules  # (N,)
-    ok = (module >= 1.2) & np.all(length >= 4.0, axis=1)
-    d = d / np.maximum(length, 1e-9)[:, :, None]
-    out = np.stack([d[..., 1], -d[..., 0]], axis=-1)  # outward normal (clockwise, y down)
+    ok = (module >= 1.2) & (length >= 4.0).all(axis=1)
+    d = edge / np.maximum(length, 1e-9)[:, :, None]
+    out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
     half = np.clip(0.7 * module, 1.5, 4.0)  # (N,)
-    u = np.linspace(-1.0, 1.0, SAMPLES)
-    s = half[:, None] * u[None, :]  # (N, M)
-    t = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)
-    base = c[:, :, None, :] + t[None, None, :, None] * (b - c)[:, :, None, :]  # (N, 4, K, 2)
-    pts = base[:, :, :, None, :] + s[:, None, None, :, None] * out[:, :, None, None, :]
-    mx = pts[..., 0].astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES)
-    my = pts[..., 1].astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES)
+    base = c[:, :, None, :] + _T[:, None] * edge[:, :, None, :]  # (N, 4, K, 2)
+    pts = base[:, :, :, None, :] + (half[:, None] * _U)[:, None, None, :, None] * out[
+        :, :, None, None, :]  # (N, 4, K, M, 2)
     # uint8 sampling rounds to a grey level: < 0.01 px on an edge of 50 grey levels per px
-    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    prof = prof.reshape(n, 4, PROFILES, SAMPLES).astype(np.float64)
-    mid = SAMPLES // 2
-    dark = prof[..., : mid + 1].min(axis=-1)
-    light = prof[..., mid:].max(axis=-1)
+    prof = cv2.remap(gray, pts.astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES, 2), None,
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = prof.reshape(n * 4 * PROFILES, SAMPLES).astype(np.float64)
+    dark = prof[:, : _MID + 1].min(axis=1)
+    light = prof[:, _MID:].max(axis=1)
     level = 0.5 * (dark + light)
-    above = prof >= level[..., None]
+    above = prof >= level[:, None]
     # per profile, the dark->light half-way crossing nearest the middle
-    trans = ~above[..., :-1] & above[..., 1:]  # (N, 4, K, M-1)
-    dist = np.where(trans, np.abs(np.arange(SAMPLES - 1) + 0.5 - mid), np.inf)
-    j = np.argmin(dist, axis=-1)[..., None]
-    valid = np.isfinite(np.take_along_axis(dist, j, axis=-1))[..., 0]
-    valid &= (light - dark) > MIN_CONTRAST
-    lo = np.take_along_axis(prof, j, axis=-1)[..., 0]
-    hi = np.take_along_axis(prof, j + 1, axis=-1)[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(hi > lo, (level - lo) / (hi - lo), 0.5)
-    u_cross = u[j[..., 0]] + frac * (u[1] - u[0])
-    cross = u_cross * half[:, None, None]  # (N, 4, K) px along the outward normal
-    ok &= np.all(valid.sum(axis=2) >= 4, axis=1)
+    trans = above[:, 1:] > above[:, :-1]  # (P, M - 1): below, then above
+    j = np.where(trans, _DIST, np.inf).argmin(axis=1)
+    valid = trans.any(axis=1) & ((light - dark) > MIN_CONTRAST)
+    rows = np.arange(j.size)
+    lo = prof[rows, j]
+    hi = prof[rows, j + 1]
+    step = hi > lo  # always so at a crossing
+    frac = np.where(step, (level - lo) / np.where(step, hi - lo, 1.0), 0.5)
+    cross = ((_U[j] + frac * (_U[1] - _U[0])).reshape(n, 4, PROFILES)
+             * half[:, None, None])  # (N, 4, K) px along the outward normal
+    valid = valid.reshape(n, 4, PROFILES)
+    ok &= (valid.sum(axis=2) >= 4).all(axis=1)
     edge_px = base + cross[..., None] * out[:, :, None, :]
     use = valid & ok[:, None, None]
     norm_pts = np.zeros((n, 4, PROFILES, 2))
-    if np.any(use):
+    if use.any():
         norm_pts[use] = camera.normalize(edge_px[use])
     normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy))
-    ok &= np.all(fit_ok, axis=1)
+    ok &= fit_ok.all(axis=1)
     # corner i joins edge i-1 (ending there) and edge i (starting there)
-    n1, c1 = np.roll(normal, 1, axis=1), np.roll(offset, 1, axis=1)
+    n1, c1 = normal[:, _PREV], offset[:, _PREV]
     det = n1[..., 0] * normal[..., 1] - n1[..., 1] * normal[..., 0]  # (N, 4)
-    ok &= np.all(np.abs(det) > 1e-6, axis=1)
-    safe = np.where(np.abs(det) > 1e-6, det, 1.0)
+    apart = np.abs(det) > 1e-6
+    ok &= apart.all(axis=1)
+    safe = np.where(apart, det, 1.0)
     x = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
     y = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
     result = c.copy()
-    if np.any(ok):
+    if ok.any():
         refined = camera.project_normalized(np.stack([x[ok], y[ok]], axis=-1).reshape(-1, 2))
         refined = refined.reshape(-1, 4, 2)
-        shift = np.linalg.norm(refined - origin[ok], axis=2).max(axis=1)
-        good = np.all(np.isfinite(refined), axis=(1, 2)) & (
+        moved = refined - origin[ok]
+        shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
+        good = np.isfinite(refined).all(axis=(1, 2)) & (
             shift <= MAX_SHIFT_MODULES * module[ok] + 0.5
         )
         idx = np.nonzero(ok)[0]
@@ -144,12 +144,12 @@ def _refine_once(
 def _tls(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total-least-squares lines of points ``p`` (..., K, 2) with 0/1 weights ``w`` (..., K):
     unit normals (..., 2) and offsets (...,) of ``normal . x = c``."""
-    cnt = np.maximum(w.sum(axis=-1), 1)
-    wz = w[..., None]
-    centre = np.where(wz, p, 0.0).sum(axis=-2) / cnt[..., None]
-    dd = np.where(wz, p - centre[..., None, :], 0.0)
-    sxx = (dd[..., 0] ** 2).sum(axis=-1)
-    syy = (dd[..., 1] ** 2).sum(axis=-1)
+    wf = w.astype(np.float64)[..., None]
+    centre = (p * wf).sum(axis=-2) / np.maximum(wf.sum(axis=-2), 1.0)
+    dd = (p - centre[..., None, :]) * wf
+    sq = dd * dd
+    sxx = sq[..., 0].sum(axis=-1)
+    syy = sq[..., 1].sum(axis=-1)
     sxy = (dd[..., 0] * dd[..., 1]).sum(axis=-1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
     normal = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
@@ -162,19 +162,18 @@ def _fit_lines(
     """Per edge: the line, refitted once without the outliers (residual > max(3 MAD,
     0.3 px)); ``ok`` False when fewer than 4 points remain or the inliers' RMS distance
     exceeds 0.5 px."""
-    w = valid.copy()
-    normal, c = _tls(p, w)
+    normal, c = _tls(p, valid)
     r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
-    r = np.where(w, r, np.inf)
-    counts = w.sum(axis=-1)
-    srt = np.sort(r, axis=-1)
-    med = np.take_along_axis(srt, np.maximum(counts - 1, 0)[..., None] // 2, axis=-1)[..., 0]
-    tol = np.maximum(3.0 * 1.4826 * med, 0.3)
-    w &= r <= tol[..., None]
+    r = np.where(valid, r, np.inf)
+    counts = valid.sum(axis=-1)
+    srt = np.sort(r, axis=-1).reshape(-1, r.shape[-1])
+    med = srt[np.arange(srt.shape[0]), (np.maximum(counts - 1, 0) // 2).reshape(-1)]
+    tol = np.maximum(3.0 * 1.4826 * med.reshape(counts.shape), 0.3)
+    w = valid & (r <= tol[..., None])
     normal, c = _tls(p, w)
     r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
     cnt = w.sum(axis=-1)
-    rms = np.sqrt(np.where(w, r**2, 0.0).sum(axis=-1) / np.maximum(cnt, 1))
+    rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
     return normal, c, (cnt >= 4) & (rms <= 0.5)
 
 
