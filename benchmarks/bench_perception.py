@@ -2,12 +2,19 @@
 ``cv2.imdecode`` of the same frames, measured in the same run.
 
     .venv/bin/python benchmarks/bench_perception.py [--frames F] [--repeat N] [--accuracy]
+    .venv/bin/python benchmarks/bench_perception.py --log FIELD.mcap [--every K] [--repeat N]
 
 Frames: the yard of bench_render.py rendered along the robot's loop with the default effects,
 encoded as JPEG (quality 90) once. Timed: decode only (baseline); decode + marker extraction
 (ArUco 6x6 and AprilTag 36h11 dictionaries, the default edge-line refinement, pose and
 covariance); the same with OpenCV's own sub-pixel refinement instead; decode + blob
 extraction; decode + both. OpenCV is held to one thread. Best of N passes over F frames.
+
+``--log``: instead, the frames of a field log (``hil simulate``; every K-th, decoded to
+colour once, not timed) with the log's own marker and blob settings (its ``pipeline``
+metadata) and calibration: CPU ms a frame of the marker extractor, of OpenCV's
+``detectMarkers`` alone on the grey frame and of the grey conversion alone (so the rest is
+the extractor's own Python: refinement, poses, covariances), and of the blob extractor.
 
 ``--accuracy`` also prints, per corner refinement, the corner error against the renderer's
 truth (150 random single-post scenes, markers >= 20 px seen within 60 degrees, clean and
@@ -129,6 +136,65 @@ def accuracy(model: CameraModel) -> None:
               f"(fitted marker/square ratio {ratio:.3f})")
 
 
+def bench_log(path: Path, every: int, repeats: int) -> None:
+    """The ``--log`` figures (module docstring)."""
+    import json
+
+    from hil.pipeline.stages import log_metadata
+    from logs import read_messages
+    from perception.blobs import BlobSettings
+
+    pipeline = json.loads(log_metadata(path).get("pipeline", "{}"))
+    cal = None
+    images: list[np.ndarray] = []
+    with read_messages([path], topics=["/camera/calibration", "/camera/image"]) as stream:
+        k = 0
+        for rec in stream:
+            msg = rec.decode()
+            if rec.topic == "/camera/calibration":
+                cal = cal or msg
+                continue
+            if k % every == 0:
+                im = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+                if im is not None:
+                    images.append(np.asarray(im))
+            k += 1
+    if cal is None or not images:
+        raise SystemExit(f"{path}: no /camera/calibration or no /camera/image")
+    model = CameraModel.from_fields(width=cal.width, height=cal.height,
+                                    distortion_model=cal.distortion_model, D=list(cal.D),
+                                    K=list(cal.K), R=list(cal.R), P=list(cal.P))
+    markers = MarkerExtractor(model, MarkerSettings.from_mapping(pipeline.get("markers", {})))
+    blobs = BlobExtractor(model, BlobSettings.from_mapping(pipeline["blobs"])) if pipeline.get(
+        "blobs") else None
+    detector = markers._detectors[0][1]  # OpenCV's call alone (the first dictionary's)
+    grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images]
+
+    def cpu_ms(fn: Callable[[int], object]) -> float:
+        best = float("inf")
+        for _ in range(repeats):
+            c0 = time.process_time()
+            for i in range(len(images)):
+                fn(i)
+            best = min(best, time.process_time() - c0)
+        return best / len(images) * 1e3
+
+    found = [markers.extract(im) for im in images]
+    n_m = sum(len(f.detections) + len(f.gated) for f in found) / len(images)
+    rows = [("marker extractor", cpu_ms(lambda i: markers.extract(images[i]))),
+            ("  OpenCV detectMarkers alone", cpu_ms(lambda i: detector.detectMarkers(grey[i]))),
+            ("  grey conversion alone",
+             cpu_ms(lambda i: cv2.cvtColor(images[i], cv2.COLOR_BGR2GRAY)))]
+    rows.insert(1, ("  the extractor's own (the rest)", rows[0][1] - rows[1][1] - rows[2][1]))
+    if blobs is not None:
+        b = blobs
+        rows.append(("blob extractor", cpu_ms(lambda i: b.extract(images[i]))))
+    print(f"{path.name}: {len(images)} frames (every {every}), {n_m:.2f} markers a frame found "
+          f"(accepted or gated); best of {repeats}, 1 OpenCV thread, CPU ms a frame")
+    for name, ms in rows:
+        print(f"{name:36s} {ms:8.3f}")
+
+
 def _at_least_2(text: str) -> int:
     n = int(text)
     if n < 2:
@@ -144,8 +210,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=_at_least_2, default=5, metavar="N",
                     help="measure each figure N >= 2 times, keep the best (default 5)")
     ap.add_argument("--accuracy", action="store_true")
+    ap.add_argument("--log", type=Path, metavar="FIELD.mcap",
+                    help="time the extractors on this field log's frames instead")
+    ap.add_argument("--every", type=int, default=1, metavar="K",
+                    help="with --log: every K-th frame (default 1)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
+    if args.log is not None:
+        bench_log(args.log, max(1, args.every), args.repeat)
+        return
     renderer = Renderer(yard(), seed=2)
     jpegs = []
     for p in poses(args.frames):

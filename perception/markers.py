@@ -274,81 +274,44 @@ class MarkerPose:
     alt_probability: float = 0.0
 
 
-def rodrigues(rvecs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation matrices (M, 3, 3) of Rodrigues vectors (M, 3), and their derivatives
-    (M, 3, 3, 3): ``[m, i]`` = d R / d rvec_i (Gallego and Yezzi's closed form,
-    ``[r_i r + r x (I - R) e_i]x R / |r|^2``; ``[e_i]x`` at |r| < 1e-8)."""
-    r = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
-    m = r.shape[0]
-    theta = np.sqrt((r * r).sum(axis=1))
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    k = r / safe[:, None]
-    cos, sin = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
-    kx = (k @ _GEN9).reshape(m, 3, 3)  # [k]x
-    R = cos * _EYE3 + (1 - cos) * (k[:, :, None] * k[:, None, :]) + sin * kx
-    # r x ((I - R) e_i) is column i of [r]x (I - R)
-    V = (kx * safe[:, None, None]) @ (_EYE3 - R)
-    w = r[:, :, None] * r[:, None, :] + np.swapaxes(V, 1, 2)  # (M, 3 (i), 3)
-    dR = ((w.reshape(m * 3, 3) @ _GEN9).reshape(m, 3, 3, 3) @ R[:, None]) / (
-        safe * safe)[:, None, None, None]
-    if small.any():
-        R[small] = _EYE3 + (r[small] @ _GEN9).reshape(-1, 3, 3)
-        dR[small] = _GEN
-    return R, dR
-
-
 _EYE3 = np.eye(3)
-#: [e_i]x, the generators of rotations (d R / d rvec_i at rvec = 0): [a]x = a @ _GEN9
-_GEN = np.array([[[0.0, 0, 0], [0, 0, -1], [0, 1, 0]],
-                 [[0.0, 0, 1], [0, 0, 0], [-1, 0, 0]],
-                 [[0.0, -1, 0], [1, 0, 0], [0, 0, 0]]])
-_GEN9 = _GEN.reshape(3, 9)
-
-
-def project_pose(obj: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised projections (M, 8) (x0, y0, x1, ...) of the object points ``obj`` (P, 3)
-    under poses (M, 6) (rvec, tvec), and their closed-form Jacobian (M, 2P, 6) in the pose."""
-    R, dR = rodrigues(poses[:, :3])
-    X = obj @ np.swapaxes(R, 1, 2) + poses[:, None, 3:]  # (M, P, 3)
-    iz = 1.0 / X[..., 2]
-    xy = X[..., :2] * iz[..., None]  # (M, P, 2)
-    # d xy / d X = [[1, 0, -x], [0, 1, -y]] / Z
-    dX = np.empty(X.shape[:2] + (3, 6))  # (M, P, 3 (X), 6)
-    dX[..., :3] = np.einsum("mirc,pc->mpri", dR, obj)
-    dX[..., 3:] = _EYE3
-    J = (dX[..., :2, :] - xy[..., None] * dX[..., 2:3, :]) * iz[..., None, None]
-    m, p = xy.shape[:2]
-    return xy.reshape(m, 2 * p), J.reshape(m, 2 * p, 6)
 
 
 def _gauss_newton(
     obj: np.ndarray, target: np.ndarray, W: np.ndarray, poses: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Weighted Gauss-Newton of ``GN_STEPS`` steps from poses (M, 6) (rvec, tvec) for
-    targets (M, 8) with weights (M, 8, 8), all at once: (poses, info = J^T W J (M, 6, 6),
-    cost (M,), the projected normalised corners (M, 4, 2), ok (M,): False where the
-    information matrix was singular or the pose is not finite)."""
+    targets (M, 8) with weights (M, 8, 8): (poses, info = J^T W J (M, 6, 6), cost (M,), the
+    projected normalised corners (M, 4, 2), ok (M,): False where the information matrix was
+    singular or the pose is not finite). The projections and their Jacobians J (8x6, analytic)
+    are OpenCV's ``projectPoints`` (a call per pose: faster than array operations at the few
+    poses of a frame); the normal equations of all poses are solved at once."""
     poses = np.array(poses, dtype=np.float64)
-    ok = np.ones(poses.shape[0], dtype=bool)
+    m = poses.shape[0]
+    ok = np.ones(m, dtype=bool)
+    proj = np.empty((m, 8))
+    J = np.empty((m, 8, 6))
     for it in range(GN_STEPS + 1):
-        proj, J = project_pose(obj, poses)
+        for k in range(m):
+            p, jac = cv2.projectPoints(obj, poses[k, :3], poses[k, 3:], _EYE3, None)
+            proj[k] = p.reshape(8)
+            J[k] = jac[:, :6]
         JtW = np.swapaxes(J, 1, 2) @ W
         info = JtW @ J
         r = target - proj
         if it == GN_STEPS:
             break
-        g = (JtW @ r[:, :, None])[:, :, 0]
+        g = JtW @ r[:, :, None]
         try:
-            delta = np.linalg.solve(info, g[:, :, None])[:, :, 0]
+            delta = np.linalg.solve(info, g)[:, :, 0]
         except np.linalg.LinAlgError:
-            delta = np.zeros_like(g)
-            for k in range(poses.shape[0]):
+            delta = np.zeros((m, 6))
+            for k in range(m):
                 try:
-                    delta[k] = np.linalg.solve(info[k], g[k])
+                    delta[k] = np.linalg.solve(info[k], g[k, :, 0])
                 except np.linalg.LinAlgError:
                     ok[k] = False
-        poses = poses + delta
+        poses += delta
     ok &= np.isfinite(poses).all(axis=1)
     cost = (r[:, None, :] @ W @ r[:, :, None])[:, 0, 0]
     return poses, info, cost, proj.reshape(-1, 4, 2), ok

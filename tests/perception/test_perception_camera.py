@@ -272,6 +272,46 @@ def test_pixel_jacobian_analytic(tutorial: CameraModel, charuco: CameraModel) ->
             np.testing.assert_allclose(j, _plumb_bob_jacobian(cam, x, y), rtol=1e-6, atol=1e-4)
 
 
+def test_project_normalized_is_opencv_for_every_model(tutorial: CameraModel,
+                                                      charuco: CameraModel) -> None:
+    """The numpy projection (plumb_bob, rational_polynomial, none) is OpenCV's projectPoints
+    to 1e-12 px, skew ignored as OpenCV ignores it; and for a pinhole normalize is exact."""
+    rng = np.random.default_rng(4)
+    xy = np.column_stack([rng.uniform(-0.7, 0.7, 500), rng.uniform(-0.5, 0.5, 500)])
+    skewed = np.array(TUTORIAL_K)
+    skewed[0, 1] = 0.7
+    for cam in [*_models(tutorial, charuco),
+                CameraModel(skewed, TUTORIAL_D, 640, 480),
+                CameraModel(np.array(TUTORIAL_K), np.zeros(5), 640, 480)]:
+        pts = np.column_stack([xy, np.ones(len(xy))]).reshape(-1, 1, 3)
+        if cam.is_fisheye:
+            ref, _ = cv2.fisheye.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, cam.D)
+        else:
+            ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, cam.D)
+        np.testing.assert_allclose(cam.project_normalized(xy), ref.reshape(-1, 2), rtol=0,
+                                   atol=1e-12)
+    pinhole = CameraModel(np.array(TUTORIAL_K), [], 640, 480)
+    px = _random_points(rng, pinhole, 300)
+    ref = cv2.undistortPoints(px.reshape(-1, 1, 2), pinhole.K, None).reshape(-1, 2)
+    np.testing.assert_allclose(pinhole.normalize(px), ref, rtol=0, atol=1e-15)
+
+
+def test_pixel_jacobian_against_finite_differences(tutorial: CameraModel,
+                                                   charuco: CameraModel) -> None:
+    """The analytic d px / d normalised of every model (the rational one's denominator too)
+    against central differences of project_normalized."""
+    rng = np.random.default_rng(5)
+    xy = np.column_stack([rng.uniform(-0.6, 0.6, 200), rng.uniform(-0.45, 0.45, 200)])
+    h = 1e-6
+    for cam in _models(tutorial, charuco):
+        num = np.stack([
+            (cam.project_normalized(xy + [h, 0]) - cam.project_normalized(xy - [h, 0])) / (2 * h),
+            (cam.project_normalized(xy + [0, h]) - cam.project_normalized(xy - [0, h])) / (2 * h),
+        ], axis=-1)
+        jac = cam.pixel_jacobian(xy)
+        assert np.max(np.abs(jac - num)) < 1e-6 * np.max(np.abs(jac)), cam.distortion_model
+
+
 def test_zoom(tutorial: CameraModel) -> None:
     z = tutorial.zoomed(2.5)
     assert z.fx == pytest.approx(2.5 * tutorial.fx) and z.cx == tutorial.cx

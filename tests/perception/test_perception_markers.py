@@ -19,13 +19,19 @@ from perception.markers import (
     MarkerExtractor,
     MarkerSettings,
     estimate_marker_pose,
+    estimate_marker_poses,
     landmark_point,
     load_detector_params,
     make_detector_parameters,
     marker_object_points,
     normalize_detections,
 )
-from perception.refine import line_corner_covariance, refine_corners_lines
+from perception.refine import (
+    PROFILES,
+    line_corner_covariance,
+    line_corner_covariances,
+    refine_corners_lines,
+)
 
 K = np.array([[628.158, 0.0, 324.099], [0.0, 628.156, 260.908], [0.0, 0.0, 1.0]])
 D = np.array([0.0995485, -0.206384, 0.00754589, 0.00336531, 0.0])
@@ -291,6 +297,65 @@ def test_monte_carlo_iid_corners(offset: float) -> None:
     emp = np.std(np.array(vals), axis=0, ddof=1)
     ratio = np.sqrt(np.mean(pred, axis=0)) / emp
     assert np.all(ratio > 0.9) and np.all(ratio < 1.3), ratio
+
+
+def test_poses_of_a_frame_equal_one_at_a_time() -> None:
+    """estimate_marker_poses over several markers (with and without line structure, one of
+    them degenerate) gives what estimate_marker_pose gives for each alone."""
+    rng = np.random.default_rng(9)
+    corners = [_pose_corners(np.array([0.1, math.pi + 0.3, -0.05]), np.array([0.4, -0.2, 3.0]),
+                             0.2),
+               _pose_corners(np.array([0.0, math.pi, 0.0]), np.array([-0.5, 0.1, 6.0]), 0.2),
+               np.array([[100.0, 100.0], [100.0, 100.0], [100.0, 100.0], [100.0, 100.0]])]
+    corners = np.array([c + rng.normal(0, 0.2, (4, 2)) * (i < 2) for i, c in enumerate(corners)])
+    for structures in (None, np.array([line_corner_covariance(c) if i < 2 else np.eye(8)
+                                       for i, c in enumerate(corners)])):
+        batch = estimate_marker_poses(corners, CAM, 0.2, 0.3, structures)
+        for i, c in enumerate(corners):
+            one = estimate_marker_pose(c, CAM, 0.2, 0.3,
+                                       None if structures is None else structures[i])
+            if one is None:
+                assert batch[i] is None
+                continue
+            b = batch[i]
+            assert b is not None
+            np.testing.assert_allclose(b.rvec, one.rvec, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(b.tvec, one.tvec, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(b.cov_pose, one.cov_pose, rtol=1e-9, atol=0)
+            assert b.alt_probability == pytest.approx(one.alt_probability, abs=1e-12)
+    assert batch[2] is None and batch[0] is not None and batch[1] is not None
+
+
+def _corner_structure_reference(c: np.ndarray) -> np.ndarray:
+    """line_corner_covariance written corner by corner (the 2x2 inverse of the two edges'
+    normals; each edge's offset variance 1/K and angle variance 1/Sxx)."""
+    d = np.roll(c, -1, axis=0) - c
+    length = np.linalg.norm(d, axis=1)
+    d = d / length[:, None]
+    out = np.column_stack([d[:, 1], -d[:, 0]])
+    t = np.linspace(0.12, 0.88, PROFILES)
+    var = np.concatenate([np.full(4, 1.0 / PROFILES), 1.0 / (length**2 * np.sum((t - t.mean())
+                                                                                 ** 2))])
+    M = np.zeros((8, 8))
+    for i in range(4):
+        e1, e2 = (i - 1) % 4, i
+        U = np.zeros((2, 8))
+        U[0, e1], U[0, 4 + e1] = 1.0, 0.5 * length[e1]
+        U[1, e2], U[1, 4 + e2] = 1.0, -0.5 * length[e2]
+        M[2 * i: 2 * i + 2] = np.linalg.inv(np.array([out[e1], out[e2]])) @ U
+    cov = M @ np.diag(var) @ M.T
+    return cov / float(np.mean(np.diag(cov)))
+
+
+def test_line_corner_covariances_against_the_corner_by_corner_form() -> None:
+    rng = np.random.default_rng(10)
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    quads = np.array([square * rng.uniform(10, 200) + rng.normal(0, 3, (4, 2))
+                      + rng.uniform(0, 400, 2) for _ in range(30)])
+    batch = line_corner_covariances(quads)
+    for q, b in zip(quads, batch):
+        np.testing.assert_allclose(b, _corner_structure_reference(q), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(line_corner_covariance(q), b, rtol=0, atol=0)
 
 
 def test_landmark_offset_moves_along_normal() -> None:
