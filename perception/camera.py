@@ -152,6 +152,11 @@ class CameraModel:
     def is_fisheye(self) -> bool:
         return self.distortion_model == "kannala_brandt"
 
+    @property
+    def is_pinhole(self) -> bool:
+        """No lens distortion (all coefficients 0): project and normalize are affine."""
+        return self._coeffs is None and not self.is_fisheye
+
     def zoomed(self, zoom_ratio: float) -> CameraModel:
         """The model at an optical zoom ratio: fx and fy scaled, principal point and ``D`` kept.
 
@@ -210,8 +215,8 @@ class CameraModel:
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
         if px.shape[0] == 0:
             return np.zeros((0, 2))
-        if not self.is_fisheye and self._coeffs is None:
-            return (px.reshape(-1, 2) - self._c) / self._f  # a pinhole: no iteration
+        if self.is_pinhole:
+            return (px.reshape(-1, 2) - self._c) / self._f  # no iteration
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_MAX_ITERATIONS,
                 UNDISTORT_EPS)
         if self.is_fisheye:

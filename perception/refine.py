@@ -44,6 +44,9 @@ _PREV = np.array([3, 0, 1, 2])
 _MID = SAMPLES // 2
 _DIST = np.abs(np.arange(SAMPLES - 1) + 0.5 - _MID)  # a crossing's distance from the middle
 _FLIP = np.array([1.0, -1.0])
+_PHASE = np.array([np.pi, np.pi / 2])  # sin(a + pi) = -sin a, sin(a + pi / 2) = cos a
+#: (K M, 2): (t_k, u_m) of each sample, profile by profile
+_TU = np.column_stack([np.repeat(_T, SAMPLES), np.tile(_U, PROFILES)])
 
 
 def refine_corners_lines(
@@ -64,7 +67,7 @@ def refine_corners_lines(
     start = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
     result, ok = _refine_once(gray, start, start, camera, modules)
     for _ in range(passes - 1):
-        if not np.any(ok):
+        if not ok.any():
             break
         again, ok2 = _refine_once(gray, result[ok], start[ok], camera, modules)
         idx = np.nonzero(ok)[0]
@@ -82,14 +85,17 @@ def _refine_once(
         return c.copy(), np.zeros(0, dtype=bool)
     edge = c[:, _NEXT] - c  # (N, 4, 2): from corner i to corner i + 1
     length = np.sqrt((edge * edge).sum(axis=2))  # (N, 4)
-    module = length.mean(axis=1) / modules  # (N,)
+    module = length.sum(axis=1) * (0.25 / modules)  # (N,): the mean side / modules
     ok = (module >= 1.2) & (length >= 4.0).all(axis=1)
     d = edge / np.maximum(length, 1e-9)[:, :, None]
     out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
-    half = np.clip(0.7 * module, 1.5, 4.0)  # (N,)
+    half = np.minimum(np.maximum(0.7 * module, 1.5), 4.0)  # (N,)
     base = c[:, :, None, :] + _T[:, None] * edge[:, :, None, :]  # (N, 4, K, 2)
-    pts = base[:, :, :, None, :] + (half[:, None] * _U)[:, None, None, :, None] * out[
-        :, :, None, None, :]  # (N, 4, K, M, 2)
+    # the samples c + t_k edge + u_m half out, (N, 4, K M, 2), as one product
+    axes = np.empty((n, 4, 2, 2))
+    axes[:, :, 0] = edge
+    axes[:, :, 1] = out * half[:, None, None]
+    pts = c[:, :, None, :] + _TU @ axes
     # uint8 sampling rounds to a grey level: < 0.01 px on an edge of 50 grey levels per px
     prof = cv2.remap(gray, pts.astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES, 2), None,
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -113,9 +119,12 @@ def _refine_once(
     ok &= (valid.sum(axis=2) >= 4).all(axis=1)
     edge_px = base + cross[..., None] * out[:, :, None, :]
     use = valid & ok[:, None, None]
-    norm_pts = np.zeros((n, 4, PROFILES, 2))
-    if use.any():
-        norm_pts[use] = camera.normalize(edge_px[use])
+    if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
+        norm_pts = camera.normalize(edge_px.reshape(-1, 2)).reshape(n, 4, PROFILES, 2)
+    else:  # only the used points through the lens's iteration
+        norm_pts = np.zeros((n, 4, PROFILES, 2))
+        if use.any():
+            norm_pts[use] = camera.normalize(edge_px[use])
     normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy))
     ok &= fit_ok.all(axis=1)
     # corner i joins edge i-1 (ending there) and edge i (starting there)
@@ -124,11 +133,12 @@ def _refine_once(
     apart = np.abs(det) > 1e-6
     ok &= apart.all(axis=1)
     safe = np.where(apart, det, 1.0)
-    x = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
-    y = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
+    xy = np.empty((n, 4, 2))
+    xy[..., 0] = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
+    xy[..., 1] = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
     result = c.copy()
     if ok.any():
-        refined = camera.project_normalized(np.stack([x[ok], y[ok]], axis=-1).reshape(-1, 2))
+        refined = camera.project_normalized(xy[ok].reshape(-1, 2))
         refined = refined.reshape(-1, 4, 2)
         moved = refined - origin[ok]
         shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
@@ -152,7 +162,7 @@ def _tls(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     syy = sq[..., 1].sum(axis=-1)
     sxy = (dd[..., 0] * dd[..., 1]).sum(axis=-1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
-    normal = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
+    normal = np.sin(theta[..., None] + _PHASE)  # (-sin, cos)
     return normal, (normal * centre).sum(axis=-1)
 
 
