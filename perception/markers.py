@@ -408,12 +408,12 @@ def estimate_marker_poses(
     eig = np.linalg.eigvalsh(info_b)
     good = np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] * 1e-14)
     cov = np.full_like(info_b, np.nan)
-    if np.any(good):
+    if good.any():
         inv = np.linalg.inv(info_b[good])
         cov[good] = 0.5 * (inv + np.swapaxes(inv, 1, 2))
     who = own[best]
     reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
-    rms = np.sqrt(np.mean(np.sum(reproj**2, axis=2), axis=1))
+    rms = np.sqrt((reproj * reproj).sum(axis=2).sum(axis=1) * 0.25)  # RMS of the 4
     for b, i in enumerate(who):
         if not good[b]:
             continue
@@ -552,7 +552,7 @@ class MarkerExtractor:
                 continue
             sides = np.sqrt(((corners - corners[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
             structures = None
-            if np.any(refined):
+            if refined.any():
                 structures = np.broadcast_to(np.eye(8), (len(ids), 8, 8)).copy()
                 structures[refined] = line_corner_covariances(corners[refined])
             poses = estimate_marker_poses(corners, cam, s.marker_side_m, s.corner_sigma_px,
