@@ -14,7 +14,10 @@ extraction; decode + both. OpenCV is held to one thread. Best of N passes over F
 colour once, not timed) with the log's own marker and blob settings (its ``pipeline``
 metadata) and calibration: CPU ms a frame of the marker extractor, of OpenCV's
 ``detectMarkers`` alone on the grey frame and of the grey conversion alone (so the rest is
-the extractor's own Python: refinement, poses, covariances), and of the blob extractor.
+the extractor's own Python: refinement, poses, covariances), and of the blob extractor,
+each also as a ratio to ``detectMarkers`` (timed in turn on each frame, so the ratios hold
+on a machine whose speed changes; to compare with another checkout, run this script with
+``PYTHONPATH=<its root>`` and compare the ratios).
 
 ``--accuracy`` also prints, per corner refinement, the corner error against the renderer's
 truth (150 random single-post scenes, markers >= 20 px seen within 60 degrees, clean and
@@ -170,29 +173,31 @@ def bench_log(path: Path, every: int, repeats: int) -> None:
     detector = markers._detectors[0][1]  # OpenCV's call alone (the first dictionary's)
     grey = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images]
 
-    def cpu_ms(fn: Callable[[int], object]) -> float:
-        best = float("inf")
-        for _ in range(repeats):
-            c0 = time.process_time()
-            for i in range(len(images)):
-                fn(i)
-            best = min(best, time.process_time() - c0)
-        return best / len(images) * 1e3
-
     found = [markers.extract(im) for im in images]
     n_m = sum(len(f.detections) + len(f.gated) for f in found) / len(images)
-    rows = [("marker extractor", cpu_ms(lambda i: markers.extract(images[i]))),
-            ("  OpenCV detectMarkers alone", cpu_ms(lambda i: detector.detectMarkers(grey[i]))),
-            ("  grey conversion alone",
-             cpu_ms(lambda i: cv2.cvtColor(images[i], cv2.COLOR_BGR2GRAY)))]
-    rows.insert(1, ("  the extractor's own (the rest)", rows[0][1] - rows[1][1] - rows[2][1]))
+    # per frame, each timed in turn (a slow spell of the shared machine hits all alike)
+    parts: list[tuple[str, Callable[[int], object]]] = [
+        ("marker extractor", lambda i: markers.extract(images[i])),
+        ("  OpenCV detectMarkers alone", lambda i: detector.detectMarkers(grey[i])),
+        ("  grey conversion alone", lambda i: cv2.cvtColor(images[i], cv2.COLOR_BGR2GRAY))]
     if blobs is not None:
         b = blobs
-        rows.append(("blob extractor", cpu_ms(lambda i: b.extract(images[i]))))
+        parts.append(("blob extractor", lambda i: b.extract(images[i])))
+    best = [float("inf")] * len(parts)
+    for _ in range(repeats):
+        spent = [0.0] * len(parts)
+        for i in range(len(images)):
+            for k, (_, fn) in enumerate(parts):
+                c0 = time.process_time()
+                fn(i)
+                spent[k] += time.process_time() - c0
+        best = [min(x, y / len(images) * 1e3) for x, y in zip(best, spent)]
+    rows = [(name, ms) for (name, _), ms in zip(parts, best)]
+    rows.insert(1, ("  the extractor's own (the rest)", best[0] - best[1] - best[2]))
     print(f"{path.name}: {len(images)} frames (every {every}), {n_m:.2f} markers a frame found "
           f"(accepted or gated); best of {repeats}, 1 OpenCV thread, CPU ms a frame")
     for name, ms in rows:
-        print(f"{name:36s} {ms:8.3f}")
+        print(f"{name:36s} {ms:8.3f} {ms / best[1]:6.2f}x detectMarkers")
 
 
 def _at_least_2(text: str) -> int:

@@ -8,10 +8,13 @@ of ``foxglove.CameraCalibration`` / ROS ``sensor_msgs/CameraInfo``):
 - ``rational_polynomial``: OpenCV's 8 coefficients (k1, k2, p1, p2, k3, k4, k5, k6).
 - ``kannala_brandt``: OpenCV's fisheye model (k1, k2, k3, k4), ``cv2.fisheye``.
 
-Projection is ``cv2.projectPoints`` (``cv2.fisheye.projectPoints``) on the same ``K`` and ``D``
-arrays, so a simulator that calls OpenCV directly with these arrays agrees with this model
-exactly. Unprojection is ``cv2.undistortPoints`` iterated to convergence (not OpenCV's default
-of 5 iterations, which leaves errors of 0.1 px near the corners of a wide lens).
+Projection is OpenCV's: ``cv2.projectPoints``'s formulas in numpy for ``plumb_bob`` and
+``rational_polynomial`` (the same operations in the same order, equal to 1e-12 px, skew
+ignored as OpenCV ignores it; analytic pixel Jacobians), ``cv2.fisheye.projectPoints`` for
+``kannala_brandt``, on the same ``K`` and ``D`` arrays, so a simulator that calls OpenCV
+directly with these arrays agrees with this model. Unprojection is ``cv2.undistortPoints``
+iterated to convergence (not OpenCV's default of 5 iterations, which leaves errors of 0.1 px
+near the corners of a wide lens), then Newton steps; a pinhole's is ``(px - c) / f``.
 
 A model is loaded from OpenCV's FileStorage YAML/JSON (``camera_matrix``,
 ``distortion_coefficients``, ``image_width``, ``image_height``, as written by OpenCV's
