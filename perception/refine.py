@@ -146,8 +146,11 @@ def _refine_once(
             shift <= MAX_SHIFT_MODULES * module[ok] + 0.5
         )
         idx = np.nonzero(ok)[0]
-        ok[idx[~good]] = False
-        result[idx[good]] = refined[good]
+        if good.all():
+            result[idx] = refined
+        else:
+            ok[idx[~good]] = False
+            result[idx[good]] = refined[good]
     return result, ok
 
 
@@ -174,14 +177,15 @@ def _fit_lines(
     exceeds 0.5 px."""
     normal, c = _tls(p, valid)
     r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
-    r = np.where(valid, r, np.inf)
+    r_in = np.where(valid, r, np.inf)
     counts = valid.sum(axis=-1)
-    srt = np.sort(r, axis=-1).reshape(-1, r.shape[-1])
+    srt = np.sort(r_in, axis=-1).reshape(-1, r.shape[-1])
     med = srt[np.arange(srt.shape[0]), (np.maximum(counts - 1, 0) // 2).reshape(-1)]
     tol = np.maximum(3.0 * 1.4826 * med.reshape(counts.shape), 0.3)
-    w = valid & (r <= tol[..., None])
-    normal, c = _tls(p, w)
-    r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
+    w = valid & (r_in <= tol[..., None])
+    if not np.array_equal(w, valid):  # else the refit is the first fit
+        normal, c = _tls(p, w)
+        r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
     cnt = w.sum(axis=-1)
     rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
     return normal, c, (cnt >= 4) & (rms <= 0.5)

@@ -394,6 +394,36 @@ def test_line_refinement_on_a_generated_marker(side: int) -> None:
     assert np.max(np.abs(subpix - expect)) > 0.1
 
 
+def test_line_fit_drops_an_outlier_and_refits() -> None:
+    """_fit_lines: a clean edge is its total-least-squares line (no refit needed); an edge
+    with one point 2 px off is refitted without it, to the clean line."""
+    from perception.refine import _fit_lines
+
+    rng = np.random.default_rng(11)
+    f = 500.0
+    t = np.linspace(0.0, 0.1, PROFILES)
+    angle = 0.3
+    line = np.column_stack([0.05 + t * math.cos(angle), -0.02 + t * math.sin(angle)])
+    normal = np.array([-math.sin(angle), math.cos(angle)])
+    clean = line + np.outer(rng.normal(0, 0.05 / f, PROFILES), normal)
+    bad = clean.copy()
+    bad[5] += 2.0 / f * normal
+    p = np.stack([clean, bad])
+    valid = np.ones((2, PROFILES), dtype=bool)
+    n_fit, c_fit, ok = _fit_lines(p, valid, f)
+    assert ok.tolist() == [True, True]
+    # the clean edge: the principal axis of its points
+    centred = clean - clean.mean(axis=0)
+    ref_normal = np.linalg.svd(centred)[2][1]
+    ref_normal *= np.sign(ref_normal @ n_fit[0])
+    np.testing.assert_allclose(n_fit[0], ref_normal, atol=1e-12)
+    # the edge with the outlier: the fit of the other 15 points
+    keep = np.arange(PROFILES) != 5
+    n_ref, c_ref, _ = _fit_lines(bad[keep][None], np.ones((1, PROFILES - 1), bool), f)
+    np.testing.assert_allclose(n_fit[1], n_ref[0], atol=1e-12)
+    assert c_fit[1] == pytest.approx(float(c_ref[0]), abs=1e-12)
+
+
 def test_refinement_falls_back_on_a_blank_image() -> None:
     gray = np.full((100, 100), 128, np.uint8)
     c = np.array([[[20.0, 20.0], [60.0, 20.0], [60.0, 60.0], [20.0, 60.0]]])
