@@ -551,9 +551,11 @@ class MarkerExtractor:
             if not len(ids):
                 continue
             sides = np.sqrt(((corners - corners[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
-            structures = None
-            if refined.any():
-                structures = np.broadcast_to(np.eye(8), (len(ids), 8, 8)).copy()
+            structures = None  # iid corners (identity) where the lines did not refine them
+            if refined.all():
+                structures = line_corner_covariances(corners)
+            elif refined.any():
+                structures = np.tile(np.eye(8), (len(ids), 1, 1))
                 structures[refined] = line_corner_covariances(corners[refined])
             poses = estimate_marker_poses(corners, cam, s.marker_side_m, s.corner_sigma_px,
                                           structures)
