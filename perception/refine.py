@@ -36,6 +36,18 @@ MIN_CONTRAST = 20.0
 #: a refined corner farther than this from OpenCV's (in modules, plus 0.5 px) is refused
 MAX_SHIFT_MODULES = 0.5
 
+_U = np.linspace(-1.0, 1.0, SAMPLES)  # samples along a profile, in half search ranges
+_T = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)  # profiles along an edge
+_SXX_T = float(np.sum((_T - _T.mean()) ** 2))
+_NEXT = np.array([1, 2, 3, 0])  # the next corner (clockwise)
+_PREV = np.array([3, 0, 1, 2])
+_MID = SAMPLES // 2
+_DIST = np.abs(np.arange(SAMPLES - 1) + 0.5 - _MID)  # a crossing's distance from the middle
+_FLIP = np.array([1.0, -1.0])
+_PHASE = np.array([np.pi, np.pi / 2])  # sin(a + pi) = -sin a, sin(a + pi / 2) = cos a
+#: (K M, 2): (t_k, u_m) of each sample, profile by profile
+_TU = np.column_stack([np.repeat(_T, SAMPLES), np.tile(_U, PROFILES)])
+
 
 def refine_corners_lines(
     gray: np.ndarray,
@@ -55,7 +67,7 @@ def refine_corners_lines(
     start = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
     result, ok = _refine_once(gray, start, start, camera, modules)
     for _ in range(passes - 1):
-        if not np.any(ok):
+        if not ok.any():
             break
         again, ok2 = _refine_once(gray, result[ok], start[ok], camera, modules)
         idx = np.nonzero(ok)[0]
@@ -66,87 +78,94 @@ def refine_corners_lines(
 def _refine_once(
     gray: np.ndarray, c: np.ndarray, origin: np.ndarray, camera: CameraModel, modules: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One pass from corners ``c``; the shift limit is measured from ``origin``."""
+    """One pass from corners ``c``; the shift limit is measured from ``origin``. All edges of
+    all markers in one array pass (N markers: 4 N edges, 4 N K profiles, one ``cv2.remap``)."""
     n = c.shape[0]
-    ok = np.zeros(n, dtype=bool)
     if n == 0:
-        return c.copy(), ok
-    b = np.roll(c, -1, axis=1)
-    d = b - c
-    length = np.linalg.norm(d, axis=2)  # (N, 4)
-    module = length.mean(axis=1) / modules  # (N,)
-    ok = (module >= 1.2) & np.all(length >= 4.0, axis=1)
-    d = d / np.maximum(length, 1e-9)[:, :, None]
-    out = np.stack([d[..., 1], -d[..., 0]], axis=-1)  # outward normal (clockwise, y down)
-    half = np.clip(0.7 * module, 1.5, 4.0)  # (N,)
-    u = np.linspace(-1.0, 1.0, SAMPLES)
-    s = half[:, None] * u[None, :]  # (N, M)
-    t = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)
-    base = c[:, :, None, :] + t[None, None, :, None] * (b - c)[:, :, None, :]  # (N, 4, K, 2)
-    pts = base[:, :, :, None, :] + s[:, None, None, :, None] * out[:, :, None, None, :]
-    mx = pts[..., 0].astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES)
-    my = pts[..., 1].astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES)
+        return c.copy(), np.zeros(0, dtype=bool)
+    edge = c[:, _NEXT] - c  # (N, 4, 2): from corner i to corner i + 1
+    length = np.sqrt((edge * edge).sum(axis=2))  # (N, 4)
+    module = length.sum(axis=1) * (0.25 / modules)  # (N,): the mean side / modules
+    ok = (module >= 1.2) & (length >= 4.0).all(axis=1)
+    d = edge / np.maximum(length, 1e-9)[:, :, None]
+    out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
+    half = np.minimum(np.maximum(0.7 * module, 1.5), 4.0)  # (N,)
+    base = c[:, :, None, :] + _T[:, None] * edge[:, :, None, :]  # (N, 4, K, 2)
+    # the samples c + t_k edge + u_m half out, (N, 4, K M, 2), as one product
+    axes = np.empty((n, 4, 2, 2))
+    axes[:, :, 0] = edge
+    axes[:, :, 1] = out * half[:, None, None]
+    pts = c[:, :, None, :] + _TU @ axes
     # uint8 sampling rounds to a grey level: < 0.01 px on an edge of 50 grey levels per px
-    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    prof = prof.reshape(n, 4, PROFILES, SAMPLES).astype(np.float64)
-    mid = SAMPLES // 2
-    dark = prof[..., : mid + 1].min(axis=-1)
-    light = prof[..., mid:].max(axis=-1)
+    prof = cv2.remap(gray, pts.astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES, 2), None,
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = prof.reshape(n * 4 * PROFILES, SAMPLES).astype(np.float64)
+    dark = prof[:, : _MID + 1].min(axis=1)
+    light = prof[:, _MID:].max(axis=1)
     level = 0.5 * (dark + light)
-    above = prof >= level[..., None]
+    above = prof >= level[:, None]
     # per profile, the dark->light half-way crossing nearest the middle
-    trans = ~above[..., :-1] & above[..., 1:]  # (N, 4, K, M-1)
-    dist = np.where(trans, np.abs(np.arange(SAMPLES - 1) + 0.5 - mid), np.inf)
-    j = np.argmin(dist, axis=-1)[..., None]
-    valid = np.isfinite(np.take_along_axis(dist, j, axis=-1))[..., 0]
-    valid &= (light - dark) > MIN_CONTRAST
-    lo = np.take_along_axis(prof, j, axis=-1)[..., 0]
-    hi = np.take_along_axis(prof, j + 1, axis=-1)[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(hi > lo, (level - lo) / (hi - lo), 0.5)
-    u_cross = u[j[..., 0]] + frac * (u[1] - u[0])
-    cross = u_cross * half[:, None, None]  # (N, 4, K) px along the outward normal
-    ok &= np.all(valid.sum(axis=2) >= 4, axis=1)
+    trans = above[:, 1:] > above[:, :-1]  # (P, M - 1): below, then above
+    j = np.where(trans, _DIST, np.inf).argmin(axis=1)
+    valid = trans.any(axis=1) & ((light - dark) > MIN_CONTRAST)
+    rows = np.arange(j.size)
+    lo = prof[rows, j]
+    hi = prof[rows, j + 1]
+    step = hi > lo  # always so at a crossing
+    frac = np.where(step, (level - lo) / np.where(step, hi - lo, 1.0), 0.5)
+    cross = ((_U[j] + frac * (_U[1] - _U[0])).reshape(n, 4, PROFILES)
+             * half[:, None, None])  # (N, 4, K) px along the outward normal
+    valid = valid.reshape(n, 4, PROFILES)
+    ok &= (valid.sum(axis=2) >= 4).all(axis=1)
     edge_px = base + cross[..., None] * out[:, :, None, :]
     use = valid & ok[:, None, None]
-    norm_pts = np.zeros((n, 4, PROFILES, 2))
-    if np.any(use):
-        norm_pts[use] = camera.normalize(edge_px[use])
+    if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
+        norm_pts = camera.normalize(edge_px.reshape(-1, 2)).reshape(n, 4, PROFILES, 2)
+    else:  # only the used points through the lens's iteration
+        norm_pts = np.zeros((n, 4, PROFILES, 2))
+        if use.any():
+            norm_pts[use] = camera.normalize(edge_px[use])
     normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy))
-    ok &= np.all(fit_ok, axis=1)
+    ok &= fit_ok.all(axis=1)
     # corner i joins edge i-1 (ending there) and edge i (starting there)
-    n1, c1 = np.roll(normal, 1, axis=1), np.roll(offset, 1, axis=1)
+    n1, c1 = normal[:, _PREV], offset[:, _PREV]
     det = n1[..., 0] * normal[..., 1] - n1[..., 1] * normal[..., 0]  # (N, 4)
-    ok &= np.all(np.abs(det) > 1e-6, axis=1)
-    safe = np.where(np.abs(det) > 1e-6, det, 1.0)
-    x = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
-    y = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
+    apart = np.abs(det) > 1e-6
+    ok &= apart.all(axis=1)
+    safe = np.where(apart, det, 1.0)
+    xy = np.empty((n, 4, 2))
+    xy[..., 0] = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
+    xy[..., 1] = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
     result = c.copy()
-    if np.any(ok):
-        refined = camera.project_normalized(np.stack([x[ok], y[ok]], axis=-1).reshape(-1, 2))
+    if ok.any():
+        refined = camera.project_normalized(xy[ok].reshape(-1, 2))
         refined = refined.reshape(-1, 4, 2)
-        shift = np.linalg.norm(refined - origin[ok], axis=2).max(axis=1)
-        good = np.all(np.isfinite(refined), axis=(1, 2)) & (
+        moved = refined - origin[ok]
+        shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
+        good = np.isfinite(refined).all(axis=(1, 2)) & (
             shift <= MAX_SHIFT_MODULES * module[ok] + 0.5
         )
         idx = np.nonzero(ok)[0]
-        ok[idx[~good]] = False
-        result[idx[good]] = refined[good]
+        if good.all():
+            result[idx] = refined
+        else:
+            ok[idx[~good]] = False
+            result[idx[good]] = refined[good]
     return result, ok
 
 
 def _tls(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total-least-squares lines of points ``p`` (..., K, 2) with 0/1 weights ``w`` (..., K):
     unit normals (..., 2) and offsets (...,) of ``normal . x = c``."""
-    cnt = np.maximum(w.sum(axis=-1), 1)
-    wz = w[..., None]
-    centre = np.where(wz, p, 0.0).sum(axis=-2) / cnt[..., None]
-    dd = np.where(wz, p - centre[..., None, :], 0.0)
-    sxx = (dd[..., 0] ** 2).sum(axis=-1)
-    syy = (dd[..., 1] ** 2).sum(axis=-1)
+    wf = w.astype(np.float64)[..., None]
+    centre = (p * wf).sum(axis=-2) / np.maximum(wf.sum(axis=-2), 1.0)
+    dd = (p - centre[..., None, :]) * wf
+    sq = dd * dd
+    sxx = sq[..., 0].sum(axis=-1)
+    syy = sq[..., 1].sum(axis=-1)
     sxy = (dd[..., 0] * dd[..., 1]).sum(axis=-1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
-    normal = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
+    normal = np.sin(theta[..., None] + _PHASE)  # (-sin, cos)
     return normal, (normal * centre).sum(axis=-1)
 
 
@@ -156,19 +175,19 @@ def _fit_lines(
     """Per edge: the line, refitted once without the outliers (residual > max(3 MAD,
     0.3 px)); ``ok`` False when fewer than 4 points remain or the inliers' RMS distance
     exceeds 0.5 px."""
-    w = valid.copy()
-    normal, c = _tls(p, w)
+    normal, c = _tls(p, valid)
     r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
-    r = np.where(w, r, np.inf)
-    counts = w.sum(axis=-1)
-    srt = np.sort(r, axis=-1)
-    med = np.take_along_axis(srt, np.maximum(counts - 1, 0)[..., None] // 2, axis=-1)[..., 0]
-    tol = np.maximum(3.0 * 1.4826 * med, 0.3)
-    w &= r <= tol[..., None]
-    normal, c = _tls(p, w)
-    r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
+    r_in = np.where(valid, r, np.inf)
+    counts = valid.sum(axis=-1)
+    srt = np.sort(r_in, axis=-1).reshape(-1, r.shape[-1])
+    med = srt[np.arange(srt.shape[0]), (np.maximum(counts - 1, 0) // 2).reshape(-1)]
+    tol = np.maximum(3.0 * 1.4826 * med.reshape(counts.shape), 0.3)
+    w = valid & (r_in <= tol[..., None])
+    if not np.array_equal(w, valid):  # else the refit is the first fit
+        normal, c = _tls(p, w)
+        r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
     cnt = w.sum(axis=-1)
-    rms = np.sqrt(np.where(w, r**2, 0.0).sum(axis=-1) / np.maximum(cnt, 1))
+    rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
     return normal, c, (cnt >= 4) & (rms <= 0.5)
 
 
@@ -181,23 +200,33 @@ def line_corner_covariance(corners_px: np.ndarray) -> np.ndarray:
     the intersection of the two lines meeting there, so adjacent corners share an edge's
     offset error (a common shift: correlated) and its angle error (opposite shifts). Under
     this structure the marker's scale, hence its range, is better determined than under iid
-    corners of the same per-coordinate variance (about 2.5 times in standard deviation)."""
-    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    d = np.roll(c, -1, axis=0) - c
-    length = np.linalg.norm(d, axis=1)
-    d = d / length[:, None]
-    out = np.column_stack([d[:, 1], -d[:, 0]])
-    t = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)
-    sxx = length**2 * float(np.sum((t - t.mean()) ** 2))
-    var = np.concatenate([np.full(4, 1.0 / PROFILES), 1.0 / sxx])  # (delta_e, alpha_e)
-    M = np.zeros((8, 8))
-    for i in range(4):
-        e1, e2 = (i - 1) % 4, i
-        G = np.linalg.inv(np.array([out[e1], out[e2]]))  # corner shift from (u1, u2)
-        # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2
-        U = np.zeros((2, 8))
-        U[0, e1], U[0, 4 + e1] = 1.0, 0.5 * length[e1]
-        U[1, e2], U[1, 4 + e2] = 1.0, -0.5 * length[e2]
-        M[2 * i : 2 * i + 2] = G @ U
-    cov = M @ np.diag(var) @ M.T
-    return cov / float(np.mean(np.diag(cov)))
+    corners of the same per-coordinate variance (about 2.5 times in standard deviation).
+    One marker of :func:`line_corner_covariances`."""
+    return line_corner_covariances(np.asarray(corners_px, dtype=np.float64).reshape(1, 4, 2))[0]
+
+
+def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
+    """:func:`line_corner_covariance` of N markers (N, 4, 2) at once: (N, 8, 8)."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    n = c.shape[0]
+    d = c[:, _NEXT] - c
+    length = np.sqrt((d * d).sum(axis=2))  # (N, 4)
+    d = d / length[:, :, None]
+    # corner i joins edge e1 = i - 1 (ending there) and edge e2 = i (starting there); its
+    # shift from the edges' normal offsets (u1, u2) is G = [out_e1; out_e2]^-1, with the
+    # outward normal out = (dy, -dx): G = [[-dx2, dx1], [-dy2, dy1]] / det
+    d1, d2 = d[:, _PREV], d
+    det = d1[..., 1] * (-d2[..., 0]) - (-d1[..., 0]) * d2[..., 1]  # (N, 4)
+    g0 = np.stack([-d2[..., 0], -d2[..., 1]], axis=-1) / det[..., None]  # G[:, 0]: (N, 4, 2)
+    g1 = np.stack([d1[..., 0], d1[..., 1]], axis=-1) / det[..., None]  # G[:, 1]
+    # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2
+    M = np.zeros((n, 4, 2, 8))
+    corner = np.arange(4)
+    M[:, corner, :, _PREV] = np.swapaxes(g0, 0, 1)
+    M[:, corner, :, 4 + _PREV] = np.swapaxes(g0 * (0.5 * length[:, _PREV])[..., None], 0, 1)
+    M[:, corner, :, corner] += np.swapaxes(g1, 0, 1)
+    M[:, corner, :, 4 + corner] += np.swapaxes(g1 * (-0.5 * length)[..., None], 0, 1)
+    Mf = M.reshape(n, 8, 8)
+    var = np.concatenate([np.full((n, 4), 1.0 / PROFILES), 1.0 / (length**2 * _SXX_T)], axis=1)
+    cov = (Mf * var[:, None, :]) @ np.swapaxes(Mf, 1, 2)
+    return cov / np.trace(cov, axis1=1, axis2=2)[:, None, None] * 8.0

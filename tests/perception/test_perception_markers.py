@@ -19,13 +19,19 @@ from perception.markers import (
     MarkerExtractor,
     MarkerSettings,
     estimate_marker_pose,
+    estimate_marker_poses,
     landmark_point,
     load_detector_params,
     make_detector_parameters,
     marker_object_points,
     normalize_detections,
 )
-from perception.refine import line_corner_covariance, refine_corners_lines
+from perception.refine import (
+    PROFILES,
+    line_corner_covariance,
+    line_corner_covariances,
+    refine_corners_lines,
+)
 
 K = np.array([[628.158, 0.0, 324.099], [0.0, 628.156, 260.908], [0.0, 0.0, 1.0]])
 D = np.array([0.0995485, -0.206384, 0.00754589, 0.00336531, 0.0])
@@ -293,6 +299,65 @@ def test_monte_carlo_iid_corners(offset: float) -> None:
     assert np.all(ratio > 0.9) and np.all(ratio < 1.3), ratio
 
 
+def test_poses_of_a_frame_equal_one_at_a_time() -> None:
+    """estimate_marker_poses over several markers (with and without line structure, one of
+    them degenerate) gives what estimate_marker_pose gives for each alone."""
+    rng = np.random.default_rng(9)
+    corners = [_pose_corners(np.array([0.1, math.pi + 0.3, -0.05]), np.array([0.4, -0.2, 3.0]),
+                             0.2),
+               _pose_corners(np.array([0.0, math.pi, 0.0]), np.array([-0.5, 0.1, 6.0]), 0.2),
+               np.array([[100.0, 100.0], [100.0, 100.0], [100.0, 100.0], [100.0, 100.0]])]
+    corners = np.array([c + rng.normal(0, 0.2, (4, 2)) * (i < 2) for i, c in enumerate(corners)])
+    for structures in (None, np.array([line_corner_covariance(c) if i < 2 else np.eye(8)
+                                       for i, c in enumerate(corners)])):
+        batch = estimate_marker_poses(corners, CAM, 0.2, 0.3, structures)
+        for i, c in enumerate(corners):
+            one = estimate_marker_pose(c, CAM, 0.2, 0.3,
+                                       None if structures is None else structures[i])
+            if one is None:
+                assert batch[i] is None
+                continue
+            b = batch[i]
+            assert b is not None
+            np.testing.assert_allclose(b.rvec, one.rvec, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(b.tvec, one.tvec, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(b.cov_pose, one.cov_pose, rtol=1e-9, atol=0)
+            assert b.alt_probability == pytest.approx(one.alt_probability, abs=1e-12)
+    assert batch[2] is None and batch[0] is not None and batch[1] is not None
+
+
+def _corner_structure_reference(c: np.ndarray) -> np.ndarray:
+    """line_corner_covariance written corner by corner (the 2x2 inverse of the two edges'
+    normals; each edge's offset variance 1/K and angle variance 1/Sxx)."""
+    d = np.roll(c, -1, axis=0) - c
+    length = np.linalg.norm(d, axis=1)
+    d = d / length[:, None]
+    out = np.column_stack([d[:, 1], -d[:, 0]])
+    t = np.linspace(0.12, 0.88, PROFILES)
+    var = np.concatenate([np.full(4, 1.0 / PROFILES), 1.0 / (length**2 * np.sum((t - t.mean())
+                                                                                 ** 2))])
+    M = np.zeros((8, 8))
+    for i in range(4):
+        e1, e2 = (i - 1) % 4, i
+        U = np.zeros((2, 8))
+        U[0, e1], U[0, 4 + e1] = 1.0, 0.5 * length[e1]
+        U[1, e2], U[1, 4 + e2] = 1.0, -0.5 * length[e2]
+        M[2 * i: 2 * i + 2] = np.linalg.inv(np.array([out[e1], out[e2]])) @ U
+    cov = M @ np.diag(var) @ M.T
+    return cov / float(np.mean(np.diag(cov)))
+
+
+def test_line_corner_covariances_against_the_corner_by_corner_form() -> None:
+    rng = np.random.default_rng(10)
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    quads = np.array([square * rng.uniform(10, 200) + rng.normal(0, 3, (4, 2))
+                      + rng.uniform(0, 400, 2) for _ in range(30)])
+    batch = line_corner_covariances(quads)
+    for q, b in zip(quads, batch):
+        np.testing.assert_allclose(b, _corner_structure_reference(q), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(line_corner_covariance(q), b, rtol=0, atol=0)
+
+
 def test_landmark_offset_moves_along_normal() -> None:
     rv = np.array([0.0, math.pi, 0.0])  # marker facing the camera: normal = -z_cam
     pose = estimate_marker_pose(_pose_corners(rv, np.array([0, 0, 3.0]), 0.2), CAM, 0.2, 0.3)
@@ -327,6 +392,36 @@ def test_line_refinement_on_a_generated_marker(side: int) -> None:
         img).detections[0].image_points_px
     assert np.max(np.abs(lines - expect)) < 0.05
     assert np.max(np.abs(subpix - expect)) > 0.1
+
+
+def test_line_fit_drops_an_outlier_and_refits() -> None:
+    """_fit_lines: a clean edge is its total-least-squares line (no refit needed); an edge
+    with one point 2 px off is refitted without it, to the clean line."""
+    from perception.refine import _fit_lines
+
+    rng = np.random.default_rng(11)
+    f = 500.0
+    t = np.linspace(0.0, 0.1, PROFILES)
+    angle = 0.3
+    line = np.column_stack([0.05 + t * math.cos(angle), -0.02 + t * math.sin(angle)])
+    normal = np.array([-math.sin(angle), math.cos(angle)])
+    clean = line + np.outer(rng.normal(0, 0.05 / f, PROFILES), normal)
+    bad = clean.copy()
+    bad[5] += 2.0 / f * normal
+    p = np.stack([clean, bad])
+    valid = np.ones((2, PROFILES), dtype=bool)
+    n_fit, c_fit, ok = _fit_lines(p, valid, f)
+    assert ok.tolist() == [True, True]
+    # the clean edge: the principal axis of its points
+    centred = clean - clean.mean(axis=0)
+    ref_normal = np.linalg.svd(centred)[2][1]
+    ref_normal *= np.sign(ref_normal @ n_fit[0])
+    np.testing.assert_allclose(n_fit[0], ref_normal, atol=1e-12)
+    # the edge with the outlier: the fit of the other 15 points
+    keep = np.arange(PROFILES) != 5
+    n_ref, c_ref, _ = _fit_lines(bad[keep][None], np.ones((1, PROFILES - 1), bool), f)
+    np.testing.assert_allclose(n_fit[1], n_ref[0], atol=1e-12)
+    assert c_fit[1] == pytest.approx(float(c_ref[0]), abs=1e-12)
 
 
 def test_refinement_falls_back_on_a_blank_image() -> None:
