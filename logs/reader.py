@@ -467,40 +467,44 @@ class ChunkCache:
     A replay reads its log with several readers at once (the event stream, the CAN bus, the
     PTZ port, the camera, the truth): without sharing, each decompressed and checked every
     chunk again (6 passes over the demo's 40 chunks). Keys are the file's identity (device,
-    inode, size, modification time in ns) and the chunk's offset, so that a file written or
-    replaced meanwhile is read afresh. Least recently used chunks go first beyond
-    ``max_bytes``; 0 turns the cache off. A chunk that fails its checks is not kept: each
-    reader reports it."""
+    inode, size, modification time in ns) and the chunk's offset; an entry holds the chunk
+    record's bytes as they were read and is used only when the file still holds exactly those
+    bytes there (one memory compare), so a file edited in place, even within its clock's
+    granularity and at the same size, is read afresh. Least recently used chunks go first
+    beyond ``max_bytes`` (records and contents counted); 0 turns the cache off. A chunk that
+    fails its checks is not kept: each reader reports it."""
 
     def __init__(self, max_bytes: int = 16 * 1024 * 1024) -> None:
         self.max_bytes = max_bytes
-        self._items: OrderedDict[tuple[int, ...], bytes] = OrderedDict()
+        self._items: OrderedDict[tuple[int, ...], tuple[bytes, bytes]] = OrderedDict()
         self._bytes = 0
         self._lock = threading.Lock()
         self.hits = self.misses = 0
 
-    def get(self, key: tuple[int, ...]) -> bytes | None:
+    def get(self, key: tuple[int, ...], record: bytes) -> bytes | None:
+        """The contents kept for ``key`` if they were read from the same ``record`` bytes."""
         with self._lock:
-            data = self._items.get(key)
-            if data is None:
+            item = self._items.get(key)
+            if item is None or item[0] != record:
                 self.misses += 1
                 return None
             self._items.move_to_end(key)
             self.hits += 1
-            return data
+            return item[1]
 
-    def put(self, key: tuple[int, ...], data: bytes) -> None:
-        if len(data) > self.max_bytes:
+    def put(self, key: tuple[int, ...], record: bytes, data: bytes) -> None:
+        size = len(record) + len(data)
+        if size > self.max_bytes:
             return
         with self._lock:
             old = self._items.pop(key, None)
             if old is not None:
-                self._bytes -= len(old)
-            self._items[key] = data
-            self._bytes += len(data)
+                self._bytes -= len(old[0]) + len(old[1])
+            self._items[key] = (record, data)
+            self._bytes += size
             while self._bytes > self.max_bytes:
-                _, dropped = self._items.popitem(last=False)
-                self._bytes -= len(dropped)
+                _, (rec, dropped) = self._items.popitem(last=False)
+                self._bytes -= len(rec) + len(dropped)
 
     def clear(self) -> None:
         with self._lock:
@@ -772,10 +776,12 @@ class McapFile:
         if h.compression == "":
             return self._read_chunk(h)
         key = (*self._identity, unit.offset)
-        data = CHUNK_CACHE.get(key)
+        # a copy of the record (0.05 ms a MB; comparing a memoryview is 15 times slower)
+        record = self._mm[unit.offset:unit.offset + _HS + unit.length]
+        data = CHUNK_CACHE.get(key, record)
         if data is None:
             data = self._read_chunk(h)
-            CHUNK_CACHE.put(key, data)
+            CHUNK_CACHE.put(key, record, data)
         return data
 
     def _read_chunk(self, h: ChunkHeader) -> bytes:

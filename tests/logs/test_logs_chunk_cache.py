@@ -44,19 +44,20 @@ def _chunks(path: Path) -> int:
 
 
 def test_the_lru_keeps_the_recent_chunks_within_its_budget() -> None:
-    cache = ChunkCache(max_bytes=10)
-    cache.put((1,), b"aaaa")
-    cache.put((2,), b"bbbb")
-    assert cache.get((1,)) == b"aaaa"  # 1 is now the most recent
-    cache.put((3,), b"cccc")  # 12 bytes: 2 goes
-    assert cache.get((2,)) is None and cache.get((1,)) == b"aaaa"
-    assert cache.get((3,)) == b"cccc"
-    cache.put((4,), b"x" * 11)  # larger than the whole budget: not kept
-    assert cache.get((4,)) is None
-    assert (cache.hits, cache.misses) == (3, 2)
+    cache = ChunkCache(max_bytes=20)  # records and contents both count
+    cache.put((1,), b"r1", b"aaaa")
+    cache.put((2,), b"r2", b"bbbb")
+    assert cache.get((1,), b"r1") == b"aaaa"  # 1 is now the most recent
+    cache.put((3,), b"r3", b"cccccccc")  # 22 bytes: 2 goes
+    assert cache.get((2,), b"r2") is None and cache.get((1,), b"r1") == b"aaaa"
+    assert cache.get((3,), b"r3") == b"cccccccc"
+    assert cache.get((3,), b"rX") is None  # other record bytes at that key: not used
+    cache.put((4,), b"r4", b"x" * 19)  # larger than the whole budget: not kept
+    assert cache.get((4,), b"r4") is None
+    assert (cache.hits, cache.misses) == (3, 3)
     off = ChunkCache(max_bytes=0)
-    off.put((1,), b"a")
-    assert off.get((1,)) is None
+    off.put((1,), b"r", b"a")
+    assert off.get((1,), b"r") is None
 
 
 def test_readers_moving_together_decompress_each_chunk_once(tmp_path: Path) -> None:
@@ -83,6 +84,27 @@ def test_a_rewritten_file_is_read_afresh(tmp_path: Path) -> None:
     second = [r.decode().pan_rad for r in read_messages(path, topics=["/ptz/state"])]
     assert first == [0.01 * i for i in range(400)]
     assert second == [0.02 * i for i in range(400)]
+
+
+def test_a_file_edited_in_place_at_the_same_size_and_time_is_read_afresh(tmp_path: Path) -> None:
+    path = _write(tmp_path / "a.mcap")
+    good = [r.decode().pan_rad for r in read_messages(path, topics=["/ptz/state"])]
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    victim = summary.chunk_indexes[3]
+    st = path.stat()
+    with path.open("r+b") as f:  # the same inode, the same size
+        f.seek(victim.chunk_start_offset + victim.chunk_length - 10)
+        byte = f.read(1)
+        f.seek(-1, os.SEEK_CUR)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))  # and the same modification time
+    assert path.stat().st_mtime_ns == st.st_mtime_ns and path.stat().st_size == st.st_size
+    stream = read_messages(path)
+    got = list(stream)
+    assert [d.offset for d in stream.reports[0].dropped] == [victim.chunk_start_offset]
+    assert len(good) == 400 and len(got) < 800
 
 
 def test_a_damaged_chunk_is_reported_by_every_reader(tmp_path: Path) -> None:
