@@ -13,6 +13,7 @@ Where data comes from (docs/architecture.md, "Data"):
 from __future__ import annotations
 
 import os
+import signal
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,21 @@ PROJECT_ROOT = Path(__file__).resolve().parents[1]
 THIRD_PARTY_DATA = Path(__file__).resolve().parent / "data" / "third_party"
 SHARED_DATA = Path(os.environ.get("HIL_SHARED_DATA") or PROJECT_ROOT.parent / "shared" / "data")
 REALDATA = "realdata"  # the marker (registered in pyproject.toml)
+
+
+def _default_stop_signals() -> None:
+    """Tests send SIGINT and SIGHUP to the commands they start. A suite run from ``nohup`` or
+    a background job (``cmd &`` in a script) starts with SIGHUP or SIGINT ignored, and its
+    children inherit that: the commands would, by design, keep running (docs: ``nohup hil
+    record`` keeps recording). So the suite puts both back to their defaults for its children;
+    pytest's own Ctrl-C handling is Python's default handler."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
+_default_stop_signals()
 
 
 @pytest.hookimpl(tryfirst=True)
