@@ -169,8 +169,9 @@ class McapReplayBus(can.BusABC):
                 return None, False
             self.timebase.sleep(wait_s)
         with self._lock:
-            if self._rx.peek() is item:  # not taken by another thread meanwhile
-                self._rx.pop()
+            if self._rx.peek() is item:  # not taken by another thread meanwhile: the
+                self._rx.pop()  # message, made for this item when it was read, is the caller's
+                return item.message, False
         return _copy(item.message), False
 
     # ---------------------------------------------------------------------------- send

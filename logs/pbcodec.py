@@ -151,6 +151,8 @@ class DataclassCodec:
         self.file_descriptor_set: bytes = fds.SerializeToString()
         self._to_pb: dict[type, Callable[[Any], Message]] = {}
         self._from_pb: dict[type, Callable[[Any], Any]] = {}
+        #: the field-by-field conversion of every type (what the flat one must equal: tests)
+        self._from_pb_general: dict[type, Callable[[Any], Any]] = {}
         for cls in all_classes:
             self._compile(cls)
 
@@ -247,5 +249,17 @@ class DataclassCodec:
                     kwargs[p.name] = tuple(sub(v) for v in getattr(msg, p.name))
             return cls(**kwargs)
 
+        # the hot path of reading (CanFrame, SerialChunk, PtzState, ...): every field a scalar
+        # taken as it is and passed in field order, one attrgetter for all of them
+        scalars = len(plans) > 1 and all(p.kind == "scalar" for p in plans) and all(
+            f.init and not f.kw_only for f in dataclasses.fields(cls))
+
+        take = operator.attrgetter(*names) if scalars else None
+
+        def flat_from_pb(msg: Any) -> Any:
+            assert take is not None
+            return cls(*take(msg))
+
         self._to_pb[cls] = flat_to_pb if flat else to_pb
-        self._from_pb[cls] = from_pb
+        self._from_pb[cls] = flat_from_pb if scalars else from_pb
+        self._from_pb_general[cls] = from_pb

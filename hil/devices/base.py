@@ -31,13 +31,15 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Protocol, TypeVar
 
 from drivers.device import Device
 from hil.config import ConfigFileError
 from hil_base.clock import Clock
 from hil_base.taps import Tap
-from hil_mocks.sim.rig import SimRig
+
+if TYPE_CHECKING:  # the simulators are imported where a rig is made (hil record, hil run)
+    from hil_mocks.sim.rig import SimRig
 
 T = TypeVar("T")
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.camera.driver import CameraConfig, CameraDriver
 from drivers.camera.source import CameraInfo, Frame, FrameSource, FrameSourceError
@@ -32,7 +32,9 @@ from hil.config import ConfigFileError
 from hil.devices.base import DeviceContext, DeviceKind, Publish, register, sub_table
 from hil_base.checks import Integer, Real, Text
 from hil_base.clock import Clock
-from hil_mocks.sim.rig import CameraSim, SimRig
+
+if TYPE_CHECKING:
+    from hil_mocks.sim.rig import CameraSim, SimRig
 
 
 def rendered_posts(rendered: Any) -> range:

@@ -8,7 +8,7 @@ Keys: ``can`` (``"sim:slcan"`` | ``"sim:virtual"`` | a python-can config string)
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -16,8 +16,11 @@ from drivers.encoders import EncoderDriver, EncoderDriverConfig, OdometryEvent
 from drivers.transport import open_can, parse_can_config
 from hil.config import ConfigFileError
 from hil.devices.base import DeviceContext, DeviceKind, Publish, register, sub_table
-from hil_mocks.sim.rig import CAN_BACKENDS, SimRig
+from hil_mocks.sim.backends import CAN_BACKENDS
 from logs.schemas import WheelOdometry
+
+if TYPE_CHECKING:
+    from hil_mocks.sim.rig import SimRig
 
 TOPIC = "/odometry/wheels"
 

@@ -14,7 +14,7 @@ by default; ``"sim:pty"`` / ``"sim:udp"``: the simulator), ``profile`` (a bundle
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import hil_mocks
 from drivers.ptz.driver import PtzDriver, PtzDriverConfig, PtzPosition
@@ -22,8 +22,11 @@ from drivers.ptz.udp import open_udp, parse_udp_address
 from drivers.transport import open_serial
 from hil.config import ConfigFileError
 from hil.devices.base import DeviceContext, DeviceKind, register, sub_table
-from hil_mocks.sim.rig import PTZ_BACKENDS, SimRig
+from hil_mocks.sim.backends import PTZ_BACKENDS
 from logs.schemas import PtzState
+
+if TYPE_CHECKING:
+    from hil_mocks.sim.rig import SimRig
 
 TOPIC = "/ptz/state"
 TOPIC_PREFIX = "/ptz"  # raw bytes: /ptz/serial/rx, /ptz/serial/tx

@@ -10,7 +10,7 @@ and ``[ultrasound.faults]`` (the simulated sensor), ``optional``, ``enabled``. R
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import serial
 
@@ -21,8 +21,11 @@ from drivers.transport import open_serial
 from hil.config import ConfigFileError
 from hil.devices.base import DeviceContext, DeviceKind, register, sub_table
 from hil_base.checks import Integer
-from hil_mocks.sim.rig import SERIAL_BACKENDS, SimRig
+from hil_mocks.sim.backends import SERIAL_BACKENDS
 from logs.schemas import UltrasoundRange
+
+if TYPE_CHECKING:
+    from hil_mocks.sim.rig import SimRig
 
 TOPIC = "/ultrasound/range"
 TOPIC_PREFIX = "/ultrasound"  # raw bytes: /ultrasound/serial/rx

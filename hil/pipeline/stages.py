@@ -225,6 +225,15 @@ class _KeptBus(can.BusABC):
         self.channel_info = getattr(inner, "channel_info", "mcap replay")
         super().__init__(channel=getattr(inner, "channel", "mcap"))
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:meth:`can.BusABC.recv` over the inner bus (whose frames count as filtered); a poll
+        (``timeout`` 0: every call of the replay) in one call: the frame due, or None (as
+        ``BusABC.recv``, a falsy message counts as none)."""
+        if timeout == 0.0:
+            msg = self.inner.recv(0.0)
+            return msg if msg else None
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self.inner.recv(timeout), True
 

@@ -36,6 +36,12 @@ from hil_mocks.errors import SimConfigError
 from hil_mocks.faults import FaultConfig, FaultInjector
 from hil_mocks.motion import DiffDriveParams, RobotMotion
 from hil_mocks.pty import PtyDevice
+from hil_mocks.sim.backends import (  # noqa: F401 (their old home)
+    CAMERA_BACKENDS,
+    CAN_BACKENDS,
+    PTZ_BACKENDS,
+    SERIAL_BACKENDS,
+)
 from hil_mocks.sim.camera import CameraFaultConfig, RenderFrameSource, TruthSink
 from hil_mocks.sim.encoder_board import EncoderBoardConfig, EncoderBoardSim
 from hil_mocks.sim.links import SlcanPtyLink, VirtualBusLink
@@ -50,10 +56,6 @@ if TYPE_CHECKING:
     from hil_base.clock import Clock
     from hil_mocks.render import Renderer
 
-CAN_BACKENDS = ("sim:slcan", "sim:virtual")
-SERIAL_BACKENDS = ("sim:pty",)
-CAMERA_BACKENDS = ("sim:render",)
-PTZ_BACKENDS = ("sim:pty", "sim:udp")  #: sim:udp = VISCA over IP on 127.0.0.1
 RUNTIME_ENV = "HIL_RUNTIME_DIR"
 _RIG_DIR = re.compile(r"^sim-(\d+)-(\d+)-(\d+)-[0-9a-f]+$")
 log = logging.getLogger(__name__)

@@ -38,7 +38,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from slam.association.apply import apply_association
 from slam.association.base import AssociationResult, Scan
@@ -333,6 +332,8 @@ def calibrate_noise(
     if base.failed or base.dof == 0:
         raise SlamError("the log has no innovations to calibrate from (no update, or the "
                         "filter failed with the given noise)")
+    import scipy.optimize  # here: the replay imports this module, not this function
+
     res = scipy.optimize.minimize(
         nll, u0, method="Nelder-Mead",
         options={"xatol": xatol, "fatol": 1e-3, "maxfev": max_evaluations,

@@ -124,6 +124,27 @@ def test_protobuf_round_trip(cls: type, data: st.DataObject) -> None:
     assert s.decode(name, s.encode(obj)) == obj
 
 
+@pytest.mark.parametrize("cls", s.SCHEMA_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_decode_fast_path_equals_the_field_by_field_one(cls: type, data: st.DataObject) -> None:
+    """The all-scalar types decode with one attrgetter in field order; the result is the
+    field-by-field conversion's, field for field and type for type."""
+    obj = data.draw(STRATEGIES[cls])
+    msg = s.CODEC.message_class(cls).FromString(s.encode(obj))
+    fast = s.CODEC.from_protobuf(msg, cls)
+    general = s.CODEC._from_pb_general[cls](msg)
+    assert fast == general == obj
+    assert [type(getattr(fast, f.name)) for f in dataclasses.fields(cls)] == \
+        [type(getattr(general, f.name)) for f in dataclasses.fields(cls)]
+
+
+def test_decode_fast_path_is_taken_for_the_flat_types() -> None:
+    assert s.CODEC._from_pb[s.CanFrame].__name__ == "flat_from_pb"
+    assert s.CODEC._from_pb[s.SerialChunk].__name__ == "flat_from_pb"
+    assert s.CODEC._from_pb[s.WheelOdometry].__name__ == "from_pb"  # a repeated field
+
+
 def test_optional_fields_keep_presence() -> None:
     obs = s.LandmarkObservation(1.0, 0.0, label="", true_id=0)
     back = s.decode("hil.LandmarkObservations",
