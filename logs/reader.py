@@ -43,7 +43,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from io import BytesIO
-from itertools import accumulate
+from itertools import accumulate, chain
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +83,6 @@ from logs.wire import (
     FOOTER_CRC_COVERED,
     MAGIC,
     MESSAGE_FIXED,
-    MESSAGE_HEAD_WITH_LOG_TIME,
     MESSAGE_INDEX_FIXED,
     MESSAGE_LOG_TIME_OFFSET,
     MESSAGE_RECORD_HEAD,
@@ -472,11 +471,14 @@ class ChunkCache:
     bytes there (one memory compare), so a file edited in place, even within its clock's
     granularity and at the same size, is read afresh. Least recently used chunks go first
     beyond ``max_bytes`` (records and contents counted); 0 turns the cache off. A chunk that
-    fails its checks is not kept: each reader reports it."""
+    fails its checks is not kept: each reader reports it. An entry also keeps the chunk's
+    :class:`_ChunkTable` once a reader has checked its records (:meth:`table`,
+    :meth:`set_table`): the next readers skip that pass and the messages of other topics."""
 
     def __init__(self, max_bytes: int = 16 * 1024 * 1024) -> None:
         self.max_bytes = max_bytes
-        self._items: OrderedDict[tuple[int, ...], tuple[bytes, bytes]] = OrderedDict()
+        #: key -> [record, contents, table or None]
+        self._items: OrderedDict[tuple[int, ...], list[Any]] = OrderedDict()
         self._bytes = 0
         self._lock = threading.Lock()
         self.hits = self.misses = 0
@@ -490,7 +492,25 @@ class ChunkCache:
                 return None
             self._items.move_to_end(key)
             self.hits += 1
-            return item[1]
+            return item[1]  # type: ignore[no-any-return]
+
+    def table(self, key: tuple[int, ...], data: bytes) -> _ChunkTable | None:
+        """The table kept with the entry of ``key`` whose contents are ``data`` (that
+        object), or None."""
+        with self._lock:
+            item = self._items.get(key)
+            return item[2] if item is not None and item[1] is data else None
+
+    def set_table(self, key: tuple[int, ...], data: bytes, table: _ChunkTable) -> None:
+        """Keep ``table`` with the entry of ``key`` if its contents are ``data`` (counted in
+        the budget: 64 bytes a message)."""
+        with self._lock:
+            item = self._items.get(key)
+            if item is None or item[1] is not data or item[2] is not None:
+                return
+            item[2] = table
+            self._bytes += 64 * len(table.times)
+            self._trim()
 
     def put(self, key: tuple[int, ...], record: bytes, data: bytes) -> None:
         size = len(record) + len(data)
@@ -499,17 +519,38 @@ class ChunkCache:
         with self._lock:
             old = self._items.pop(key, None)
             if old is not None:
-                self._bytes -= len(old[0]) + len(old[1])
-            self._items[key] = (record, data)
+                self._bytes -= _entry_size(old)
+            self._items[key] = [record, data, None]
             self._bytes += size
-            while self._bytes > self.max_bytes:
-                _, (rec, dropped) = self._items.popitem(last=False)
-                self._bytes -= len(rec) + len(dropped)
+            self._trim()
+
+    def _trim(self) -> None:
+        while self._bytes > self.max_bytes:
+            _, dropped = self._items.popitem(last=False)
+            self._bytes -= _entry_size(dropped)
 
     def clear(self) -> None:
         with self._lock:
             self._items.clear()
             self._bytes = 0
+
+
+def _entry_size(item: list[Any]) -> int:
+    return len(item[0]) + len(item[1]) + (64 * len(item[2].times) if item[2] is not None else 0)
+
+
+@dataclass(slots=True)
+class _ChunkTable:
+    """What the check of a decompressed chunk's records found, for walking its messages:
+    the schema and channel records (opcode, body) in file order, and per message (file
+    order) its log time, its record's offset and the earliest log time of the messages after
+    it (``later``; 2**64 for the last); ``by_channel``: channel id -> its messages' indices."""
+
+    defs: list[tuple[int, bytes]]
+    times: list[int]
+    starts: list[int]
+    later: list[int]
+    by_channel: dict[int, list[int]]
 
 
 #: the process's shared cache (:class:`ChunkCache`): 16 MB, about 16 chunks of the recorder's
@@ -770,11 +811,16 @@ class McapFile:
 
     # -- pass 2: records -------------------------------------------------------------------
     def _chunk_bytes(self, unit: _Unit) -> bytes:
+        return self._chunk_data(unit)[0]
+
+    def _chunk_data(self, unit: _Unit) -> tuple[bytes, tuple[int, ...] | None]:
+        """The chunk's decompressed records, and its key in :data:`CHUNK_CACHE` (None: not
+        cached, an uncompressed chunk)."""
         h = unit.chunk
         assert h is not None
         self.report.compression.add(h.compression or "none")
         if h.compression == "":
-            return self._read_chunk(h)
+            return self._read_chunk(h), None
         key = (*self._identity, unit.offset)
         # a copy of the record (0.05 ms a MB; comparing a memoryview is 15 times slower)
         record = self._mm[unit.offset:unit.offset + _HS + unit.length]
@@ -782,7 +828,7 @@ class McapFile:
         if data is None:
             data = self._read_chunk(h)
             CHUNK_CACHE.put(key, record, data)
-        return data
+        return data, key
 
     def _read_chunk(self, h: ChunkHeader) -> bytes:
         mm = self._mm
@@ -799,24 +845,50 @@ class McapFile:
             return _decompress(h.compression, view, h.uncompressed_size, h.uncompressed_crc,
                                None)
 
-    def _chunk_contents(self, unit: _Unit) -> tuple[bytes, list[int]]:
-        """The chunk's records and its messages' log times in file order. Checks the framing
-        of every record and reads the schemas and channels, so that handing the messages out
-        afterwards cannot fail half-way."""
-        buf = self._chunk_bytes(unit)
+    def _chunk_contents(self, unit: _Unit) -> tuple[bytes, _ChunkTable]:
+        """The chunk's records and its :class:`_ChunkTable`. Checks the framing of every
+        record and reads the schemas and channels, so that handing the messages out
+        afterwards cannot fail half-way. The table of a chunk another reader has checked
+        comes from the cache (its schemas and channels are taken in again, in order)."""
+        buf, key = self._chunk_data(unit)
+        table = CHUNK_CACHE.table(key, buf) if key is not None else None
+        if table is None:
+            table = self._check_chunk(buf)
+            if key is not None:
+                CHUNK_CACHE.set_table(key, buf, table)
+        else:
+            for opcode, body in table.defs:
+                if opcode == Opcode.SCHEMA:
+                    self._add_schema(body)
+                else:
+                    self._add_channel(body)
+        self.report.chunks += 1
+        self._check_chunk_times(unit, table.times)
+        return buf, table
+
+    def _check_chunk(self, buf: bytes) -> _ChunkTable:
+        """One pass over a chunk's records (:meth:`_chunk_contents`)."""
         times: list[int] = []
-        append = times.append
-        head = MESSAGE_HEAD_WITH_LOG_TIME.unpack_from
+        starts: list[int] = []
+        defs: list[tuple[int, bytes]] = []
+        by_channel: dict[int, list[int]] = {}
+        append, start = times.append, starts.append
+        head = MESSAGE_RECORD_HEAD.unpack_from
         rec_head = RECORD_HEADER.unpack_from
         pos, stop = 0, len(buf)
         while pos < stop:
             if buf[pos] == _OP_MESSAGE:
                 if pos + _MESSAGE_MIN > stop:
                     raise CorruptLogError("chunk ends inside a message record")
-                _op, length, t = head(buf, pos)
+                _op, length, cid, _seq, t, _pt = head(buf, pos)
                 if length < MESSAGE_FIXED.size:
                     raise CorruptLogError("message record too short")
+                ids = by_channel.get(cid)
+                if ids is None:
+                    ids = by_channel[cid] = []
+                ids.append(len(times))
                 append(t)
+                start(pos)
             else:
                 if pos + _HS > stop:
                     raise CorruptLogError("chunk ends inside a record header")
@@ -824,15 +896,18 @@ class McapFile:
                 if pos + _HS + length > stop:
                     raise CorruptLogError("record runs past the end of its chunk")
                 if opcode == Opcode.SCHEMA:
-                    self._add_schema(bytes(buf[pos + _HS:pos + _HS + length]))
+                    body = bytes(buf[pos + _HS:pos + _HS + length])
+                    self._add_schema(body)
+                    defs.append((opcode, body))
                 elif opcode == Opcode.CHANNEL:
-                    self._add_channel(bytes(buf[pos + _HS:pos + _HS + length]))
+                    body = bytes(buf[pos + _HS:pos + _HS + length])
+                    self._add_channel(body)
+                    defs.append((opcode, body))
             pos += _HS + length
             if pos > stop:
                 raise CorruptLogError("record runs past the end of its chunk")
-        self.report.chunks += 1
-        self._check_chunk_times(unit, times)
-        return buf, times
+        later = list(accumulate(reversed(times), min, initial=_NEVER))[-2::-1]
+        return _ChunkTable(defs, times, starts, later, by_channel)
 
     def _check_chunk_times(self, unit: _Unit, times: list[int]) -> None:
         if not times:
@@ -843,13 +918,42 @@ class McapFile:
                 unit.offset, f"messages at log times [{lo}, {hi}] ns outside the chunk "
                              f"header's [{unit.start_ns}, {unit.end_ns}]"))
 
-    def _walk_chunk(self, buf: bytes, times: list[int], unit: _Unit,
+    def _walk_chunk(self, buf: bytes, table: _ChunkTable, unit: _Unit,
                     keep: _Keep | None) -> Iterator[tuple[LogRecord, int]]:
         """The chunk's messages in file order (those ``keep`` accepts), each with the earliest
-        log time of the chunk's later messages."""
-        n = len(times)
-        later = list(accumulate(reversed(times), min, initial=_NEVER))  # min(times[n - j:])
-        k = n - 1  # later[k] = min(times[i + 1:]) for the i-th message
+        log time of the chunk's later messages. Only the messages of the channels ``keep``
+        wants are visited (all of the chunk's count in the report at once); a chunk with a
+        message on a channel not known (yet) is walked message by message, each reported."""
+        channels, path = self.channels, self.path
+        by_channel = table.by_channel
+        if not all(cid in channels for cid in by_channel):
+            yield from self._walk_all(buf, table, unit, keep)
+            return
+        if keep is None:
+            order: Iterable[int] = range(len(table.times))
+            lo, hi = 0, _NEVER
+        else:
+            wanted = [by_channel[cid] for cid in by_channel if keep.wants(channels[cid])]
+            order = wanted[0] if len(wanted) == 1 else sorted(chain.from_iterable(wanted))
+            lo, hi = keep.window
+        self.report.messages += len(table.times)
+        head = MESSAGE_RECORD_HEAD.unpack_from
+        data_at = _HS + MESSAGE_FIXED.size
+        starts, later = table.starts, table.later
+        for i in order:
+            pos = starts[i]
+            _op, length, cid, seq, lt, pt = head(buf, pos)
+            if lo <= lt < hi:
+                ch = channels[cid]
+                schema = ch.schema
+                yield _record(ch, schema.name if schema else "", lt, pt, seq,
+                              buf[pos + data_at:pos + _HS + length], path), later[i]
+
+    def _walk_all(self, buf: bytes, table: _ChunkTable, unit: _Unit,
+                  keep: _Keep | None) -> Iterator[tuple[LogRecord, int]]:
+        """:meth:`_walk_chunk` message by message (messages on unknown channels reported)."""
+        later = table.later
+        k = 0
         channels, path, unknown = self.channels, self.path, self._unknown_channel
         head = MESSAGE_RECORD_HEAD.unpack_from
         rec_head = RECORD_HEADER.unpack_from
@@ -861,7 +965,7 @@ class McapFile:
                 _op, length, cid, seq, lt, pt = head(buf, pos)
                 end = pos + _HS + length
                 later_min = later[k]
-                k -= 1
+                k += 1
                 ch = channels.get(cid)
                 if ch is None:
                     unknown(unit, cid)
@@ -916,8 +1020,8 @@ class McapFile:
         Everything that can fail is done here, before the first item is handed out."""
         try:
             if unit.opcode == _OP_CHUNK:
-                buf, times = self._chunk_contents(unit)
-                return self._walk_chunk(buf, times, unit, keep)
+                buf, table = self._chunk_contents(unit)
+                return self._walk_chunk(buf, table, unit, keep)
             return self._top_level(unit, emit_other, keep)
         except _MALFORMED as exc:
             reason = str(exc) or exc.__class__.__name__
@@ -1041,6 +1145,20 @@ class _Keep:
     def __init__(self, topics: set[str] | None, lo: int, hi: int) -> None:
         self._topics, self._lo, self._hi = topics, lo, hi
         self._by_channel: dict[int, bool] = {}
+
+    @property
+    def window(self) -> tuple[int, int]:
+        """``lo <= log_time < hi``."""
+        return self._lo, self._hi
+
+    def wants(self, ch: ChannelInfo) -> bool:
+        """The channel's topic is wanted (whatever the time)."""
+        if self._topics is None:
+            return True
+        wanted = self._by_channel.get(ch.id)
+        if wanted is None:
+            wanted = self._by_channel[ch.id] = ch.topic in self._topics
+        return wanted
 
     def __call__(self, ch: ChannelInfo, log_time_ns: int) -> bool:
         if not self._lo <= log_time_ns < self._hi:

@@ -9,10 +9,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from logs import Recorder, read_messages
-from logs.reader import CHUNK_CACHE, ChunkCache
+from logs.reader import CHUNK_CACHE, ChunkCache, McapFile
 from logs.schemas import PtzState
 
 T0 = 1_700_000_000_000_000_000
@@ -125,3 +127,56 @@ def test_a_damaged_chunk_is_reported_by_every_reader(tmp_path: Path) -> None:
         assert [d.offset for d in rep.dropped] == [victim.chunk_start_offset]
         assert rep.status == "damaged"
     assert counts[0] == counts[1] < 800
+
+
+TOPICS = ("/a", "/b", "/c")
+
+
+def _mixed(path: Path, items: list[tuple[int, int, int]], compression: str) -> Path:
+    with Recorder(path, chunk_size=600, compression=compression, overwrite=True) as rec:
+        for i, (topic, dt, _) in enumerate(items):
+            rec.write(TOPICS[topic], PtzState(i, 0.5 * i), log_time_ns=T0 + dt)
+    return path
+
+
+def _stamp(data: bytes) -> int:
+    from logs.schemas import decode
+
+    return int(decode("hil.PtzState", data).stamp_ns)
+
+
+def _read(path: Path, topics: list[str] | None, window: tuple[int, int] | None,
+          ) -> tuple[list[tuple[object, ...]], int]:
+    start, end = (None, None) if window is None else (T0 + window[0], T0 + window[1])
+    stream = read_messages(path, topics=topics, start_ns=start, end_ns=end)
+    got = [(r.topic, r.log_time_ns, r.publish_time_ns, r.sequence, r.data) for r in stream]
+    return got, stream.reports[0].messages
+
+
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(items=st.lists(st.tuples(st.integers(0, 2), st.integers(0, 5_000), st.just(0)),
+                      min_size=1, max_size=120),
+       topics=st.none() | st.lists(st.sampled_from(TOPICS), unique=True),
+       window=st.none() | st.tuples(st.integers(0, 2_500), st.integers(2_500, 6_000)),
+       compression=st.sampled_from(["zstd", ""]))
+def test_the_walk_of_the_wanted_channels_equals_the_walk_of_every_message(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, items: list[tuple[int, int, int]],
+        topics: list[str] | None, window: tuple[int, int] | None, compression: str) -> None:
+    """A chunk's table (cached: a second reader uses the first one's) visits only the wanted
+    channels' messages: the same records in the same order, the same count of messages, as
+    the message-by-message walk, for any topics and time window, out-of-order times."""
+    CHUNK_CACHE.clear()
+    path = _mixed(tmp_path / f"m{len(items)}{compression}.mcap", items, compression)
+    cold = _read(path, topics, window)  # computes (and caches) the tables
+    warm = _read(path, topics, window)  # uses them
+    with monkeypatch.context() as m:
+        m.setattr(McapFile, "_walk_chunk", McapFile._walk_all)
+        slow = _read(path, topics, window)
+    assert cold == warm == slow
+    expected = sorted(((T0 + dt, i, TOPICS[t]) for i, (t, dt, _) in enumerate(items)
+                       if (topics is None or TOPICS[t] in topics)
+                       and (window is None or window[0] <= dt < window[1])))
+    # log-time order, ties in file order (a message's stamp_ns is its index)
+    assert [(lt, _stamp(data), topic)
+            for topic, lt, _, _, data in cold[0]] == expected
