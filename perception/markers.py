@@ -18,6 +18,7 @@ Marker ids are returned in ``Detection.true_id`` (a ground-truth label), never u
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -241,7 +242,10 @@ def normalize_detections(
     if ids is None or len(corners) == 0:
         return np.zeros((0, 4, 2)), np.zeros(0, dtype=np.int64)
     ids_arr = np.asarray(ids, dtype=np.int64).reshape(-1)
-    c = np.asarray([np.asarray(ci, dtype=np.float64).reshape(4, 2) for ci in corners])
+    try:  # one conversion when every corner set has the same shape (all releases so far)
+        c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    except ValueError:
+        c = np.asarray([np.asarray(ci, dtype=np.float64).reshape(4, 2) for ci in corners])
     if c.shape[0] != ids_arr.shape[0]:
         raise DetectorConfigError(
             f"OpenCV returned {c.shape[0]} corner sets for {ids_arr.shape[0]} ids"
@@ -255,6 +259,14 @@ def marker_object_points(side_m: float) -> np.ndarray:
     ``SOLVEPNP_IPPE_SQUARE`` requires."""
     h = side_m / 2.0
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+@functools.lru_cache(maxsize=8)
+def _object_points(side_m: float) -> np.ndarray:
+    """:func:`marker_object_points`, made once per side length (read-only: shared)."""
+    obj = marker_object_points(side_m)
+    obj.flags.writeable = False
+    return obj
 
 
 @dataclass(frozen=True, eq=False)
@@ -354,7 +366,7 @@ def estimate_marker_poses(
     if N == 0:
         return out
     n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
-    obj = marker_object_points(side_m)
+    obj = _object_points(side_m)
     owner: list[int] = []
     starts: list[np.ndarray] = []
     for i in range(N):
@@ -446,7 +458,7 @@ def landmark_point(
     o = np.array([0.0, 0.0, -axis_offset_m])
     point = pose.tvec + R @ o
     G = np.zeros((3, 6))
-    G[:, 3:] = np.eye(3)
+    G[:, 3:] = _EYE3
     if axis_offset_m:
         for k in range(3):
             G[:, k] = dR[k].reshape(3, 3) @ o

@@ -266,7 +266,7 @@ class FramePerception:
         ids = self.true_ids(stamp_ns, [o.detection for o in obs])
         msg = LandmarkObservations(stamp_ns=stamp_ns, observations=tuple(
             LandmarkObservation(range_m=o.range_m, bearing_rad=o.bearing_rad,
-                                covariance=tuple(float(v) for v in o.covariance.ravel()),
+                                covariance=tuple(o.covariance.ravel().tolist()),
                                 label=o.label, true_id=lid)
             for o, lid in zip(obs, ids)))
         c["observations"] += len(obs)

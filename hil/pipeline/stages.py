@@ -258,6 +258,17 @@ class _KeptPort:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
+    # what the driver calls per poll, forwarded without __getattr__'s lookup
+    @property
+    def in_waiting(self) -> int:
+        return self.inner.in_waiting
+
+    def read(self, size: int = 1) -> bytes:
+        return self.inner.read(size)
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        return self.inner.write(data)
+
     @property
     def timeout(self) -> float | None:
         return self.inner.timeout

@@ -200,6 +200,24 @@ def test_normalize_detections_shapes() -> None:
         assert c.shape == (2, 4, 2) and i.tolist() == [3, 7] and c[1, 0].tolist() == [8, 9]
 
 
+@settings(max_examples=50, deadline=None)
+@given(n=st.integers(1, 6), shapes=st.lists(st.sampled_from([(1, 4, 2), (4, 2), (4, 1, 2)]),
+                                          min_size=1, max_size=6),
+       data=st.data())
+def test_normalize_detections_in_one_conversion_equals_one_per_marker(
+        n: int, shapes: list[tuple[int, ...]], data: st.DataObject) -> None:
+    """Corner sets of one shape are converted at once, of mixed shapes one by one: the same
+    corners, bit for bit, as converting each set on its own."""
+    shapes = (shapes * n)[:n]
+    coords = st.floats(-1e4, 1e4, width=32, allow_nan=False)
+    corners = tuple(np.array(data.draw(st.lists(coords, min_size=8, max_size=8)),
+                             dtype=np.float32).reshape(shape) for shape in shapes)
+    c, i = normalize_detections(corners, np.arange(n).reshape(n, 1))
+    one_by_one = np.asarray([np.asarray(ci, dtype=np.float64).reshape(4, 2) for ci in corners])
+    assert c.dtype == np.float64 and c.shape == (n, 4, 2)
+    assert np.array_equal(c, one_by_one) and i.tolist() == list(range(n))
+
+
 @pytest.mark.parametrize(
     "frame",
     [np.zeros((480, 640), np.float32), np.zeros((480, 640, 2), np.uint8),
