@@ -591,7 +591,9 @@ class FieldReplay:
         self._add("ptz", t0)
 
     def _poll_drivers(self, force_ptz: bool = False) -> None:
-        if self.enc is not None:
+        inner: Any = self._bus.inner if self._bus is not None else None
+        if self.enc is not None and inner is not None and inner.frames_delivered < self._can_due:
+            # (no recorded frame due: no poll, as in _poll_encoders, and no timing either)
             t0 = stamp()
             self._poll_encoders()
             self._add("odometry", t0)
