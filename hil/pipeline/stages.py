@@ -225,6 +225,15 @@ class _KeptBus(can.BusABC):
         self.channel_info = getattr(inner, "channel_info", "mcap replay")
         super().__init__(channel=getattr(inner, "channel", "mcap"))
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:meth:`can.BusABC.recv` over the inner bus (whose frames count as filtered); a poll
+        (``timeout`` 0: every call of the replay) in one call: the frame due, or None (as
+        ``BusABC.recv``, a falsy message counts as none)."""
+        if timeout == 0.0:
+            msg = self.inner.recv(0.0)
+            return msg if msg else None
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self.inner.recv(timeout), True
 
@@ -248,6 +257,17 @@ class _KeptPort:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
+
+    # what the driver calls per poll, forwarded without __getattr__'s lookup
+    @property
+    def in_waiting(self) -> int:
+        return self.inner.in_waiting
+
+    def read(self, size: int = 1) -> bytes:
+        return self.inner.read(size)
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        return self.inner.write(data)
 
     @property
     def timeout(self) -> float | None:
@@ -571,7 +591,9 @@ class FieldReplay:
         self._add("ptz", t0)
 
     def _poll_drivers(self, force_ptz: bool = False) -> None:
-        if self.enc is not None:
+        inner: Any = self._bus.inner if self._bus is not None else None
+        if self.enc is not None and inner is not None and inner.frames_delivered < self._can_due:
+            # (no recorded frame due: no poll, as in _poll_encoders, and no timing either)
             t0 = stamp()
             self._poll_encoders()
             self._add("odometry", t0)
