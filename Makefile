@@ -12,6 +12,9 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	# byte code of the project's own packages (an editable install has none, and where
+	# PYTHONDONTWRITEBYTECODE is set every command would compile them again: ~0.17 s a run)
+	$(BIN)/python -m compileall -q -j 0 hil_base drivers perception slam hil hil_mocks logs
 	touch $(STAMP)
 
 install: $(STAMP)
