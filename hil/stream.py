@@ -39,7 +39,7 @@ from logs.errors import LogError
 from logs.reader import McapFile
 from slam.errors import SlamError
 from slam.evaluation.trajectory import Trajectory
-from slam.linalg import semidefinite_problem
+from slam.linalg import semidefinite_problem3
 from slam.runner import MotionStep, ObservationSet, Step
 
 ODOMETRY_TOPIC = "/odometry/wheels"
@@ -128,13 +128,14 @@ def odometry_step(msg: Any, log_ns: int, counts: StreamCounts) -> MotionStep | N
     """A ``hil.WheelOdometry`` as a motion step (None: left out, counted)."""
     u = np.array([msg.dx_m, msg.dy_m, msg.dtheta_rad], dtype=float)
     q = np.asarray(msg.covariance, dtype=float).reshape(3, 3)
-    if not np.isfinite(u).all():
+    dx, dy, dth = u.tolist()
+    if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dth)):
         counts.dropped["odometry: non-finite increment"] += 1
         return None
-    if semidefinite_problem(q) is not None:
+    if semidefinite_problem3(q) is not None:
         counts.dropped["odometry: covariance not positive semi-definite"] += 1
         return None
-    if not np.any(q):
+    if not any(q.ravel().tolist()):
         counts.zero_odometry_cov += 1
     if getattr(msg, "unbridged_gap_s", 0.0) > 0.0:
         counts.odometry_gaps += 1
@@ -147,34 +148,44 @@ def observation_set(msg: Any, log_ns: int, counts: StreamCounts) -> ObservationS
     """A ``hil.LandmarkObservations`` as an observation set; observations with a non-finite
     value or a covariance that is not positive definite are left out and counted."""
     zs: list[tuple[float, float]] = []
-    covs: list[np.ndarray] = []
+    covs: list[tuple[tuple[float, float], tuple[float, float]]] = []
     ids: list[int] = []
     moving: list[bool] = []
     labelled = False
+    kept_ok = True  # every kept covariance, symmetrised, passes the set's own check
+    isfinite = math.isfinite
     for o in msg.observations:
         z = (float(o.range_m), float(o.bearing_rad))
-        c = np.asarray(o.covariance, dtype=float).reshape(2, 2)
-        if not (math.isfinite(z[0]) and math.isfinite(z[1])):
+        # plain floats (the same IEEE operations as numpy's, a fraction of the cost)
+        c00, c01, c10, c11 = np.asarray(o.covariance, dtype=float).reshape(2, 2).ravel().tolist()
+        if not (isfinite(z[0]) and isfinite(z[1])):
             counts.dropped["observation: non-finite range or bearing"] += 1
             continue
-        if not (np.isfinite(c).all() and abs(c[0, 1] - c[1, 0]) <= 1e-9 * np.max(np.abs(c))
-                and c[0, 0] > 0.0 and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] > 0.0):
+        if not (isfinite(c00) and isfinite(c01) and isfinite(c10) and isfinite(c11)
+                and abs(c01 - c10) <= 1e-9 * max(abs(c00), abs(c01), abs(c10), abs(c11))
+                and c00 > 0.0 and c00 * c11 - c01 * c10 > 0.0):
             counts.dropped["observation: covariance not positive definite"] += 1
             continue
+        s00, s01, s11 = 0.5 * (c00 + c00), 0.5 * (c01 + c10), 0.5 * (c11 + c11)  # (C + C') / 2
+        kept_ok = kept_ok and isfinite(s00 + s01 + s11) and s00 > 0.0 and (
+            s00 * s11 - s01 * s01 > 0.0)
         zs.append(z)
-        covs.append(0.5 * (c + c.T))
+        covs.append(((s00, s01), (s01, s11)))
         ids.append(-1 if o.true_id is None else int(o.true_id))
         labelled |= o.true_id is not None
         moving.append(bool(getattr(o, "moving", False)))
     counts.observation_sets += 1
     counts.observations += len(zs)
-    return ObservationSet(
-        _stamp(msg.stamp_ns, log_ns, counts),
-        np.array(zs, dtype=float).reshape(-1, 2),
-        np.array(covs, dtype=float).reshape(-1, 2, 2),
-        true_ids=tuple(ids) if labelled else None,
-        moving=tuple(moving) if any(moving) else None,
-    )
+    stamp = _stamp(msg.stamp_ns, log_ns, counts)
+    z_arr = np.array(zs, dtype=float).reshape(-1, 2)
+    r_arr = np.array(covs, dtype=float).reshape(-1, 2, 2)
+    true_ids = tuple(ids) if labelled else None
+    flags = tuple(moving) if any(moving) else None
+    if not kept_ok:  # the set's checks decide (and raise) as they always did
+        return ObservationSet(stamp, z_arr, r_arr, true_ids=true_ids, moving=flags)
+    # checked above as the constructor would (finite z, symmetric positive definite
+    # covariances, int ids, bool flags, an int stamp): not again
+    return ObservationSet.prechecked(stamp, z_arr, r_arr, true_ids=true_ids, moving=flags)
 
 
 def _pose_of(msg: Any) -> tuple[float, float, float]:

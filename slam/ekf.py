@@ -371,7 +371,7 @@ class EkfSlam:
         k = control.shape[0] if control.ndim == 1 else -1
         if q.shape != (k, k):
             raise ModelError(f"control_cov must be ({k}, {k}), got {q.shape}")
-        if not np.isfinite(q).all():
+        if not all(map(math.isfinite, q.ravel().tolist())):  # plain floats: cheaper here
             raise ModelError("control_cov must be finite")
         if dt_s is None:
             if getattr(self.motion, "needs_dt_s", True):

@@ -8,6 +8,8 @@ quadratic forms in closed form (no factorisation per block).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg
 
@@ -71,6 +73,51 @@ def semidefinite_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:
         w = float(np.linalg.eigvalsh(0.5 * (q + q.T))[0]) if q.size else 0.0
         if w < -rtol * scale:
             return f"not positive semi-definite (smallest eigenvalue {w:.3g})"
+    return None
+
+
+#: below this scale the shift ``rtol * scale`` of the fast 3 x 3 check loses precision
+_FAST_MIN_SCALE = 1e-280
+
+
+def semidefinite_problem3(q: np.ndarray, rtol: float = 1e-9) -> str | None:
+    """:func:`semidefinite_problem` of a (3, 3) matrix, the same answer, with the common case
+    in plain floats (an odometry covariance at 100 Hz: numpy's per-call cost is most of it).
+
+    The shortcut takes only what it can settle for certain: a finite matrix that is symmetric
+    to ``rtol`` of its largest entry and whose Cholesky factorisation of ``q + rtol scale I``
+    in floats has every pivot above ``rtol scale / 2``. A positive semi-definite matrix has
+    pivots of at least ``rtol scale`` there (they bound the smallest eigenvalue from above),
+    so the half margin is far beyond the factorisation's rounding (1e-16 of the scale):
+    LAPACK's factorisation of the same matrix succeeds too, and :func:`semidefinite_problem`
+    returns None. Everything else (non-finite, asymmetric, a pivot below the margin, a tiny
+    scale) goes to :func:`semidefinite_problem` itself."""
+    if q.shape != (3, 3):
+        return semidefinite_problem(q, rtol)
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = q.ravel().tolist()
+    # a NaN or an infinity makes the sum non-finite (so may a huge finite entry): full check
+    if not math.isfinite(a00 + a01 + a02 + a10 + a11 + a12 + a20 + a21 + a22):
+        return semidefinite_problem(q, rtol)
+    scale = max(abs(a00), abs(a01), abs(a02), abs(a10), abs(a11), abs(a12), abs(a20),
+                abs(a21), abs(a22))
+    if scale < _FAST_MIN_SCALE:
+        return semidefinite_problem(q, rtol)
+    tol = rtol * scale
+    if max(abs(a01 - a10), abs(a02 - a20), abs(a12 - a21)) > tol:
+        return "not symmetric"
+    half = 0.5 * tol
+    d0 = a00 + tol
+    if not d0 > half:
+        return semidefinite_problem(q, rtol)
+    l0 = math.sqrt(d0)
+    l10, l20 = a10 / l0, a20 / l0
+    d1 = a11 + tol - l10 * l10
+    if not d1 > half:
+        return semidefinite_problem(q, rtol)
+    l21 = (a21 - l20 * l10) / math.sqrt(d1)
+    d2 = a22 + tol - l20 * l20 - l21 * l21
+    if not d2 > half:
+        return semidefinite_problem(q, rtol)
     return None
 
 

@@ -76,7 +76,8 @@ def _check(pose: np.ndarray, control: np.ndarray, dt_s: float, k: int) -> tuple[
         raise ModelError(f"pose must have shape (3,), got {pose.shape}")
     if control.shape != (k,):
         raise ModelError(f"control must have shape ({k},), got {control.shape}")
-    if not (np.isfinite(pose).all() and np.isfinite(control).all()):
+    # plain floats: numpy's reductions cost more than the check on these few values
+    if not all(map(math.isfinite, pose.tolist() + control.tolist())):
         raise ModelError("pose and control must be finite")
     if not (math.isfinite(dt_s) and dt_s >= 0.0):
         raise ModelError(f"dt_s must be finite and >= 0, got {dt_s}")
@@ -183,8 +184,8 @@ class OdometryIncrementModel(_RobotFrameIncrement):
         self, pose: np.ndarray, control: np.ndarray, dt_s: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pose, control = _check(pose, control, dt_s, 3)
-        x, y, th = pose
-        dx, dy, dth = control
+        x, y, th = pose.tolist()  # plain floats: the same IEEE sums as numpy's scalars
+        dx, dy, dth = control.tolist()
         c, s = math.cos(th), math.sin(th)
         new = np.array([x + c * dx - s * dy, y + s * dx + c * dy, wrap_angle(th + dth)])
         f_pose = np.array(

@@ -134,6 +134,26 @@ class ObservationSet:
                 )
             set_(self, "moving", moving)
 
+    @classmethod
+    def prechecked(cls, stamp_ns: int, z: np.ndarray, noise_cov: np.ndarray,
+                   true_ids: tuple[int, ...] | None = None,
+                   moving: tuple[bool, ...] | None = None) -> ObservationSet:
+        """A set made without the checks, for a caller that has just made the same ones (an
+        int stamp, a float (m, 2) ``z`` of finite values, a float (m, 2, 2) ``noise_cov`` of
+        symmetric positive definite matrices, a tuple of m ints or None, a tuple of m bools
+        or None; no sensor or true pose): ``hil.stream.observation_set`` for every frame.
+        Anything else must use the constructor."""
+        obs = object.__new__(cls)
+        set_ = object.__setattr__
+        set_(obs, "stamp_ns", stamp_ns)
+        set_(obs, "z", z)
+        set_(obs, "noise_cov", noise_cov)
+        set_(obs, "sensor_pose", None)
+        set_(obs, "true_ids", true_ids)
+        set_(obs, "moving", moving)
+        set_(obs, "true_pose", None)
+        return obs
+
     @property
     def size(self) -> int:
         return int(self.z.shape[0])

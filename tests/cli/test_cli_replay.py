@@ -20,11 +20,13 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from hil.cli import main
 from hil.commands.replay import Pacer, replay
-from hil.stream import StreamCounts, odometry_step, read_steps
+from hil.stream import StreamCounts, _stamp, observation_set, odometry_step, read_steps
 from logs import Recorder, read_messages
 from logs.schemas import CanFrame, LandmarkObservation, LandmarkObservations, WheelOdometry
 from slam.runner import MotionStep, ObservationSet
@@ -320,3 +322,74 @@ def test_odometry_steps_made_without_a_second_check_are_what_the_constructor_mak
     bad = WheelOdometry(T0_NS, covariance=(1.0, 0, 0, 0, -1.0, 0, 0, 0, 1.0))
     assert odometry_step(bad, T0_NS, counts) is None
     assert counts.dropped["odometry: covariance not positive semi-definite"] == 1
+
+
+def _observation_set_as_before(msg: LandmarkObservations, log_ns: int,
+                               counts: StreamCounts) -> ObservationSet:
+    """observation_set as it was written with numpy and the checked constructor (the
+    reference of the float version)."""
+    zs, covs, ids, moving, labelled = [], [], [], [], False
+    for o in msg.observations:
+        z = (float(o.range_m), float(o.bearing_rad))
+        c = np.asarray(o.covariance, dtype=float).reshape(2, 2)
+        if not (math.isfinite(z[0]) and math.isfinite(z[1])):
+            counts.dropped["observation: non-finite range or bearing"] += 1
+            continue
+        if not (np.isfinite(c).all() and abs(c[0, 1] - c[1, 0]) <= 1e-9 * np.max(np.abs(c))
+                and c[0, 0] > 0.0 and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] > 0.0):
+            counts.dropped["observation: covariance not positive definite"] += 1
+            continue
+        zs.append(z)
+        with np.errstate(over="ignore"):  # 1e308 + 1e308: inf, refused by the set's check
+            covs.append(0.5 * (c + c.T))
+        ids.append(-1 if o.true_id is None else int(o.true_id))
+        labelled |= o.true_id is not None
+        moving.append(bool(o.moving))
+    counts.observation_sets += 1
+    counts.observations += len(zs)
+    return ObservationSet(_stamp(msg.stamp_ns, log_ns, counts),
+                          np.array(zs, dtype=float).reshape(-1, 2),
+                          np.array(covs, dtype=float).reshape(-1, 2, 2),
+                          true_ids=tuple(ids) if labelled else None,
+                          moving=tuple(moving) if any(moving) else None)
+
+
+_VALUE = st.one_of(st.floats(-10.0, 10.0), st.sampled_from([0.0, 1e-300, 1e308, math.nan,
+                                                            math.inf, -math.inf]))
+
+
+@st.composite
+def _observation(draw: st.DrawFn) -> LandmarkObservation:
+    a, d = draw(st.floats(1e-6, 1.0)), draw(st.floats(1e-6, 1.0))
+    b = draw(st.floats(-1.0, 1.0)) * math.sqrt(a * d)  # positive definite, or on its edge
+    cov = [a, b, b * (1 + draw(st.sampled_from([0.0, 1e-12, 1e-6]))), d]
+    if draw(st.booleans()):
+        cov[draw(st.integers(0, 3))] = draw(_VALUE)
+    rng = draw(st.one_of(st.floats(0.1, 30.0), st.just(math.nan)))
+    return LandmarkObservation(range_m=rng, bearing_rad=draw(st.floats(-3.0, 3.0)),
+                               covariance=tuple(cov),
+                               true_id=draw(st.one_of(st.none(), st.integers(0, 50))),
+                               moving=draw(st.booleans()))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_observation(), max_size=6), st.sampled_from([0, T0_NS]))
+def test_observation_sets_made_without_a_second_check_are_what_the_constructor_makes(
+        observations: list[LandmarkObservation], stamp_ns: int) -> None:
+    msg = LandmarkObservations(stamp_ns=stamp_ns, observations=tuple(observations))
+    want_counts, got_counts = StreamCounts(), StreamCounts()
+    try:
+        want = _observation_set_as_before(msg, T0_NS + 5, want_counts)
+    except Exception as exc:  # the set's own check refused it: so must the new code
+        with pytest.raises(type(exc)):
+            observation_set(msg, T0_NS + 5, got_counts)
+        return
+    got = observation_set(msg, T0_NS + 5, got_counts)
+    assert got is not None and type(got.stamp_ns) is int and got.stamp_ns == want.stamp_ns
+    assert got.z.dtype == float and got.z.tobytes() == want.z.tobytes()
+    assert got.noise_cov is not None and want.noise_cov is not None
+    assert got.noise_cov.tobytes() == want.noise_cov.tobytes()
+    assert got.z.shape == want.z.shape and got.noise_cov.shape == want.noise_cov.shape
+    assert (got.true_ids, got.moving, got.sensor_pose, got.true_pose) == (
+        want.true_ids, want.moving, None, None)
+    assert got_counts.as_dict() == want_counts.as_dict()

@@ -9,6 +9,8 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from slam.association import Scan
 from slam.association.prediction import joint_innovation, joint_nis, predict_landmarks
@@ -21,6 +23,7 @@ from slam.linalg import (
     marginal_innovation_covariances,
     pair_indices,
     semidefinite_problem,
+    semidefinite_problem3,
     stacked_jacobian,
     symmetrise,
 )
@@ -237,3 +240,63 @@ def test_semidefinite_problem_agrees_with_the_eigenvalues() -> None:
         assert (got or "").split(" (")[0] == (want or ""), q
         kinds[want] += 1
     assert min(kinds.values()) >= 1  # every outcome was exercised
+
+
+_FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+
+
+@st.composite
+def _covariance_like_3x3(draw: st.DrawFn) -> np.ndarray:
+    """3 x 3 matrices around the boundaries the check decides: low-rank PSD (an odometry
+    covariance has rank 2), slightly indefinite, slightly asymmetric, zeros, NaN and inf."""
+    v = np.array(draw(st.lists(_FINITE, min_size=9, max_size=9))).reshape(3, 3)
+    kind = draw(st.sampled_from(["rank", "shift", "asym", "raw", "special", "tiny"]))
+    if kind == "rank":
+        r = draw(st.integers(0, 3))
+        q = v[:, :r] @ v[:, :r].T
+    elif kind == "shift":
+        q = v @ v.T - draw(st.floats(-1e-6, 1e-6)) * max(1.0, float(np.abs(v).max())) ** 2 \
+            * np.eye(3)
+    elif kind == "asym":
+        q = v @ v.T
+        i, j = draw(st.sampled_from([(0, 1), (0, 2), (1, 2), (1, 0), (2, 0), (2, 1)]))
+        q[i, j] += draw(st.floats(-1e-6, 1e-6)) * max(1.0, float(np.abs(q).max()))
+    elif kind == "special":
+        q = v @ v.T
+        i, j = draw(st.integers(0, 2)), draw(st.integers(0, 2))
+        q[i, j] = draw(st.sampled_from([math.nan, math.inf, -math.inf, 0.0, 1e308]))
+    elif kind == "tiny":
+        q = v @ v.T * 1e-300
+    else:
+        q = v
+    return np.asarray(q, dtype=float)
+
+
+@settings(max_examples=600, deadline=None)
+@given(_covariance_like_3x3())
+def test_semidefinite_problem3_equals_the_general_check(q: np.ndarray) -> None:
+    assert semidefinite_problem3(q) == semidefinite_problem(q)
+    assert semidefinite_problem3(q, 1e-6) == semidefinite_problem(q, 1e-6)
+
+
+def test_semidefinite_problem3_decides_the_odometry_cases_itself(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The common case never reaches numpy; the others reach the general check."""
+    import slam.linalg as linalg
+
+    calls: list[np.ndarray] = []
+    general = linalg.semidefinite_problem
+    monkeypatch.setattr(linalg, "semidefinite_problem",
+                        lambda q, rtol=1e-9: calls.append(q) or general(q, rtol))
+    v = np.array([[1e-2, 0.0], [0.0, 1e-2], [3e-3, 1e-3]])  # rank 2, as odometry's
+    assert linalg.semidefinite_problem3(v @ v.T) is None
+    assert linalg.semidefinite_problem3(np.diag([1e-4, 2e-4, 1e-5])) is None
+    assert linalg.semidefinite_problem3(np.array([[1.0, 0.5, 0], [0.4, 1, 0], [0, 0, 1]])) == (
+        "not symmetric")
+    assert calls == []
+    assert linalg.semidefinite_problem3(np.diag([1.0, -1e-3, 1.0])).startswith(
+        "not positive semi-definite")
+    assert linalg.semidefinite_problem3(np.diag([1.0, math.nan, 1.0])) == "not finite"
+    assert linalg.semidefinite_problem3(np.zeros((3, 3))) is None
+    assert linalg.semidefinite_problem3(np.eye(2)) is None
+    assert len(calls) == 4
