@@ -111,6 +111,24 @@ class Scan:
             slots = np.asarray(self.map_slots, dtype=np.intp).reshape(-1)
             object.__setattr__(self, "map_slots", slots)
 
+    @classmethod
+    def prechecked(cls, z: np.ndarray, noise_cov: np.ndarray, true_ids: tuple[int, ...] | None,
+                   stamp_ns: int, map_slots: np.ndarray | None = None) -> Scan:
+        """A scan made without the checks, from values that have passed them (the runner's
+        scan of an :class:`~slam.runner.steps.ObservationSet`, or rows of one): a float
+        (m, 2) ``z`` of finite values, a (2, 2) or (m, 2, 2) symmetric positive definite
+        ``noise_cov``, a tuple of m ints or None, an int stamp. Anything else must use the
+        constructor."""
+        scan = object.__new__(cls)
+        set_ = object.__setattr__
+        set_(scan, "z", z)
+        set_(scan, "noise_cov", noise_cov)
+        set_(scan, "true_ids", true_ids)
+        set_(scan, "stamp_ns", stamp_ns)
+        set_(scan, "map_slots", None if map_slots is None
+             else np.asarray(map_slots, dtype=np.intp).reshape(-1))
+        return scan
+
     @property
     def size(self) -> int:
         return int(self.z.shape[0])

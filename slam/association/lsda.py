@@ -37,7 +37,7 @@ import numpy as np
 
 from slam.association.base import Fallback
 from slam.association.lsda_frame import ScanCache, ScanFrame
-from slam.association.pipeline import PipelineOptions, Tally, VerifiedPipeline
+from slam.association.pipeline import PipelineOptions, ScanRng, Tally, VerifiedPipeline
 from slam.association.tsp import tour_edges
 from slam.association.verification import Hypothesis, verify
 from slam.errors import SlamError
@@ -238,7 +238,7 @@ class LsdaAssociator(VerifiedPipeline):
         )
 
     def _search(
-        self, frame: ScanFrame, cache: ScanCache, rng: np.random.Generator, tally: Tally
+        self, frame: ScanFrame, cache: ScanCache, rng: ScanRng, tally: Tally
     ) -> Hypothesis | None:
         best: Hypothesis | None = None
         scorer = ChainScorer(frame, self.new_penalty)

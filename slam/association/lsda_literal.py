@@ -24,7 +24,7 @@ import numpy as np
 
 from slam.association.base import Fallback
 from slam.association.lsda_frame import ScanCache, ScanFrame
-from slam.association.pipeline import PipelineOptions, Tally, VerifiedPipeline
+from slam.association.pipeline import PipelineOptions, ScanRng, Tally, VerifiedPipeline
 from slam.association.verification import Hypothesis, verify
 from slam.errors import SlamError
 from slam.geometry import wrap_angle
@@ -105,7 +105,7 @@ class LsdaLiteralAssociator(VerifiedPipeline):
         return None
 
     def _search(
-        self, frame: ScanFrame, cache: ScanCache, rng: np.random.Generator, tally: Tally
+        self, frame: ScanFrame, cache: ScanCache, rng: ScanRng, tally: Tally
     ) -> Hypothesis | None:
         in_view = self._in_view(frame)
         obs_order = self._tour(frame.p, rng)

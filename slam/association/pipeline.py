@@ -82,6 +82,23 @@ def prior_frame_result(
     return AssociationResult(pairs=[], new=new, discarded=discarded, diagnostics=diag)
 
 
+class ScanRng:
+    """The scan's generator, ``default_rng([seed, scan counter])``, made when first asked
+    for (:meth:`get`): only an annealed tour draws from it, and making one costs more than
+    a small scan's whole association."""
+
+    __slots__ = ("_key", "_rng")
+
+    def __init__(self, seed: int, counter: int) -> None:
+        self._key = [seed, counter]
+        self._rng: np.random.Generator | None = None
+
+    def get(self) -> np.random.Generator:
+        if self._rng is None:
+            self._rng = np.random.default_rng(self._key)
+        return self._rng
+
+
 class PipelineOptions(JointGateOptions, total=False):
     """The keyword options of :class:`VerifiedPipeline` (``lsda`` and ``lsda-literal``)."""
 
@@ -129,23 +146,24 @@ class VerifiedPipeline(GatedAssociator):
         raise NotImplementedError
 
     def _search(
-        self, frame: ScanFrame, cache: ScanCache, rng: np.random.Generator, tally: Tally
+        self, frame: ScanFrame, cache: ScanCache, rng: ScanRng, tally: Tally
     ) -> Hypothesis | None:
-        """The best verified hypothesis, or None (``cache``: this scan's memo)."""
+        """The best verified hypothesis, or None (``cache``: this scan's memo, ``rng``: its
+        generator, for :meth:`_tour`)."""
         raise NotImplementedError
 
     # ---- tours -------------------------------------------------------------------------
-    def _tour(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _tour(self, points: np.ndarray, rng: ScanRng) -> np.ndarray:
         if self.tour == "held-karp" and points.shape[0] <= HELD_KARP_MAX_POINTS:
             return held_karp_tour(points)
         if self.tour == "local":
             return local_tour(points)
-        return anneal_tour(points, rng, **self.anneal_options)
+        return anneal_tour(points, rng.get(), **self.anneal_options)
 
     # ---- the scan ----------------------------------------------------------------------
     def associate(self, ekf: EkfSlam, scan: Scan) -> AssociationResult:
         cfg = self.settings
-        rng = np.random.default_rng([cfg.seed, self._scan_counter])
+        rng = ScanRng(cfg.seed, self._scan_counter)
         self._scan_counter += 1
         frame = build_frame(
             ekf, scan, cfg.fov, cfg.widen_sigma, cfg.gate, cfg.augment_gate, cfg.joint_p

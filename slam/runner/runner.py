@@ -518,12 +518,14 @@ class SlamRunner:
         map_slots = None
         if self.management is not None and not bool(np.all(self.book.confirmed)):
             map_slots = self.book.confirmed_slots()
+        # the set's values were checked when it was made (and the runner's default noise in
+        # __init__): the scan of them, or of some of their rows, is not checked again
         if excluded == 0:
-            scan = Scan(obs.z, r, obs.true_ids, obs.stamp_ns, map_slots)
+            scan = Scan.prechecked(obs.z, r, obs.true_ids, obs.stamp_ns, map_slots)
         else:
             rk = r if r.ndim == 2 else r[keep]
             ids = None if obs.true_ids is None else tuple(obs.true_ids[i] for i in keep)
-            scan = Scan(obs.z[keep], rk, ids, obs.stamp_ns, map_slots)
+            scan = Scan.prechecked(obs.z[keep], rk, ids, obs.stamp_ns, map_slots)
         refs = tuple((0, int(i)) for i in keep)
         return scan, refs, excluded
 

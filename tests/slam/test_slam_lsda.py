@@ -372,3 +372,22 @@ def test_weak_ambiguous_hypotheses_are_not_kept() -> None:
     without = _run(LsdaAssociator(min_pairs=0), 60, **scene)
     assert with_rule["ok"] == without["ok"]
     assert with_rule["fp"] < 0.5 * without["fp"]
+
+
+def test_the_scan_generator_is_made_only_when_an_annealed_tour_asks() -> None:
+    from slam.association.pipeline import ScanRng
+
+    rng = ScanRng(3, 5)
+    assert rng._rng is None  # a local tour never draws: nothing made
+    g = rng.get()
+    assert rng.get() is g  # one stream per scan
+    np.testing.assert_array_equal(g.random(4), np.random.default_rng([3, 5]).random(4))
+    from slam.association.anneal import anneal_tour
+
+    pts = np.random.default_rng(2).uniform(-10, 10, (9, 2))
+    lsda = LsdaAssociator(tour="anneal", seed=4)
+    lazy = ScanRng(4, 7)
+    tours = [lsda._tour(pts, lazy), lsda._tour(pts, lazy)]  # one generator per scan, drawn on
+    eager = np.random.default_rng([4, 7])
+    np.testing.assert_array_equal(tours[0], anneal_tour(pts, eager))
+    np.testing.assert_array_equal(tours[1], anneal_tour(pts, eager))

@@ -20,7 +20,7 @@ from slam import (
     make_associator,
     score_run,
 )
-from slam.association import apply_association
+from slam.association import Scan, apply_association
 from slam.association.scoring import AssociationScorer
 from slam.errors import CovarianceError, ModelError, StreamError, StreamOrderError
 from slam.evaluation import run_method
@@ -311,3 +311,20 @@ def test_chi_square_summary_of_chi_square_samples() -> None:
     assert s.inside == pytest.approx(0.95, abs=0.006)
     assert s.mean_per_dof == pytest.approx(1, abs=0.01)
     assert s.above == pytest.approx(0.025, abs=0.004)
+
+
+def test_the_runners_scan_made_without_a_second_check_is_the_checked_one() -> None:
+    """Scan.prechecked (the runner's scan of an already checked set) holds what the
+    constructor would: the same arrays, ids, stamp and map slots."""
+    rng = np.random.default_rng(5)
+    z = rng.uniform(1, 10, (4, 2))
+    r = np.stack([np.diag([0.01, 0.002]) * (1 + i) for i in range(4)])
+    for noise, ids, slots in ((r, (1, 2, 3, -1), [0, 2]), (r[0], None, None)):
+        a = Scan(z, noise, ids, 17, slots)
+        b = Scan.prechecked(z, noise, ids, 17, None if slots is None else np.array(slots))
+        assert a.z.tobytes() == b.z.tobytes() and a.noise_cov.tobytes() == b.noise_cov.tobytes()
+        assert (a.true_ids, a.stamp_ns, a.size) == (b.true_ids, b.stamp_ns, b.size)
+        assert (a.map_slots is None) == (b.map_slots is None)
+        if a.map_slots is not None and b.map_slots is not None:
+            assert a.map_slots.dtype == b.map_slots.dtype == np.intp
+            np.testing.assert_array_equal(a.map_slots, b.map_slots)
