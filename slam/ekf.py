@@ -123,10 +123,15 @@ class UpdateInnovation:
         return int(self.nu.shape[0])
 
     def pair_nis(self) -> np.ndarray:
-        """Each observation's NIS (k,) under its own 2 x 2 block of S (2 degrees of freedom)."""
-        k = self.nu.shape[0] // 2
-        blocks = self.S.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
-        return mahalanobis2(self.nu.reshape(k, 2), blocks)
+        """Each observation's NIS (k,) under its own 2 x 2 block of S (2 degrees of freedom);
+        computed once (the runner and the writers both ask), a fresh copy each call."""
+        done = self.__dict__.get("_pair_nis")
+        if done is None:
+            k = self.nu.shape[0] // 2
+            blocks = self.S.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
+            done = mahalanobis2(self.nu.reshape(k, 2), blocks)
+            self.__dict__["_pair_nis"] = done  # frozen: not a field, not compared
+        return done.copy()
 
 
 class EkfSlam:

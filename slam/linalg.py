@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from slam.errors import CovarianceError
 
@@ -164,6 +166,31 @@ def whitened_gain(
     (m, m) and ``P H'`` ``pht`` (n, m): ``(L, W1, y)`` with ``s = L L'``, ``W1 = P H' L^-T``
     and ``y = L^-1 nu``, so that the update is ``x += W1 y``, ``P -= W1 W1'`` and the NIS is
     ``y'y``. :class:`CovarianceError` ``not_pd`` if ``s`` is not positive definite."""
+    if not (type(s) is type(pht) is type(nu) is np.ndarray
+            and s.dtype == pht.dtype == nu.dtype == np.float64 and s.ndim == pht.ndim == 2
+            and nu.ndim == 1 and 0 < s.shape[0] == s.shape[1] == pht.shape[1] == nu.shape[0]
+            and np.isfinite(s).all() and np.isfinite(pht).all() and np.isfinite(nu).all()):
+        return _whitened_gain_scipy(s, pht, nu, not_pd)  # scipy's checks and errors
+    # the LAPACK calls scipy.linalg.cholesky and solve_triangular make for these arrays (the
+    # same numbers), without their wrappers' validation, which costs more than the work on a
+    # scan's few pairings: potrf returns a Fortran-ordered factor, so trtrs solves with it as
+    # it is (no transposed system)
+    chol, info = _potrf(s, lower=1, overwrite_a=0, clean=1)
+    if info > 0:
+        raise CovarianceError(not_pd)
+    if info < 0 or not chol.flags.f_contiguous:
+        return _whitened_gain_scipy(s, pht, nu, not_pd)
+    w1t, info_w = _trtrs(chol, pht.T, overwrite_b=False, lower=True, trans=0, unitdiag=False)
+    y, info_y = _trtrs(chol, nu, overwrite_b=False, lower=True, trans=0, unitdiag=False)
+    if info_w or info_y:
+        return _whitened_gain_scipy(s, pht, nu, not_pd)
+    return chol, w1t.T, y
+
+
+def _whitened_gain_scipy(
+    s: np.ndarray, pht: np.ndarray, nu: np.ndarray, not_pd: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`whitened_gain` through scipy.linalg (its input checks and errors)."""
     try:
         chol = scipy.linalg.cholesky(s, lower=True)
     except np.linalg.LinAlgError as exc:

@@ -33,6 +33,7 @@ steps) and ``write`` (the output messages).
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import math
 import time
@@ -57,7 +58,7 @@ from logs import Recorder
 from slam import OdometryIncrementModel, RangeBearingModel, SectorFov
 from slam.association.prediction import CHI2_2_GATE
 from slam.errors import SlamError
-from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, Trajectory, associate_by_time
+from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, Trajectory
 from slam.linalg import blocks2
 from slam.policy import DEFAULT_JACOBIANS
 from slam.runner import (
@@ -196,6 +197,7 @@ class SlamStage:
         self._last_decision: Decision | None = None
         self._end_ns = 0  # the latest log time written
         self._finished: RunLog | None = None
+        self._truth_ns: list[int] | None = None  # the truth's stamps, for _true_pose_at
         #: the observation sets given to the runner and not yet decided (windows), by index
         self._sets: dict[int, ObservationSet] = {}
         self._n_sets = 0
@@ -298,11 +300,21 @@ class SlamStage:
                                 else dict(self.options.associator_options)))
 
     def _true_pose_at(self, stamp_ns: int) -> np.ndarray | None:
+        """The true pose nearest ``stamp_ns`` within the scoring's tolerance (the pick of
+        :func:`associate_by_time`, for one stamp, by bisection), or None."""
         tr = self.truth
         if tr is None:
             return None
-        i_est, i_ref = associate_by_time(np.array([stamp_ns]), tr.stamps_ns, DEFAULT_MAX_DIFF_NS)
-        return tr.poses[int(i_ref[0])] if i_est.size else None
+        ref = self._truth_ns
+        if ref is None or len(ref) != len(tr.stamps_ns):
+            ref = self._truth_ns = [int(v) for v in tr.stamps_ns]
+        if not ref:
+            return None
+        last = len(ref) - 1
+        right = min(bisect.bisect_left(ref, stamp_ns), last)  # searchsorted, clipped
+        left = max(right - 1, 0)
+        pick = left if abs(ref[left] - stamp_ns) <= abs(ref[right] - stamp_ns) else right
+        return tr.poses[pick] if abs(ref[pick] - stamp_ns) <= DEFAULT_MAX_DIFF_NS else None
 
     def _apply(self, s: Step, pixels: tuple[np.ndarray, ...] | None) -> None:
         if self._pace is not None:

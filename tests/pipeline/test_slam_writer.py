@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.slam_mcap import SlamRunWriter, nis_bounds
 from logs import Recorder, read_messages
@@ -61,3 +63,24 @@ def test_nis_bounds_are_the_slam_modules() -> None:
         for gate in (None, 9.21):
             lo, hi = slam_nis_bounds(dof, gate=gate)
             assert nis_bounds(dof, gate) == (float(lo), float(hi))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 10**9), max_size=12), st.integers(-10**8, 2 * 10**9))
+def test_the_true_pose_at_a_decision_is_associate_by_times_pick(
+        stamps: list[int], t_ns: int) -> None:
+    """SlamStage._true_pose_at (bisection over the truth's stamps) picks the pose that
+    slam.evaluation.trajectory.associate_by_time picks, or none when it finds none."""
+    from hil.pipeline.slam_stage import SlamStage
+    from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, Trajectory, associate_by_time
+
+    ref = np.array(sorted(stamps), dtype=np.int64)
+    poses = np.arange(3 * ref.size, dtype=float).reshape(-1, 3)
+    stage = object.__new__(SlamStage)  # only the truth and its stamp cache are read
+    stage.truth, stage._truth_ns = Trajectory(ref, poses), None
+    got = stage._true_pose_at(t_ns)
+    i_est, i_ref = associate_by_time(np.array([t_ns]), ref, DEFAULT_MAX_DIFF_NS)
+    if i_est.size == 0:
+        assert got is None
+    else:
+        assert got is not None and np.array_equal(got, poses[int(i_ref[0])])

@@ -300,3 +300,35 @@ def test_semidefinite_problem3_decides_the_odometry_cases_itself(
     assert linalg.semidefinite_problem3(np.zeros((3, 3))) is None
     assert linalg.semidefinite_problem3(np.eye(2)) is None
     assert len(calls) == 4
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 8), st.integers(0, 40), st.integers(0, 2**32 - 1),
+       st.sampled_from(["pd", "singular", "nan", "fortran", "list"]))
+def test_whitened_gain_is_scipys_bit_for_bit(k: int, n: int, seed: int, kind: str) -> None:
+    """The direct LAPACK path gives the bytes scipy.linalg gives (the same calls), and the
+    same errors: CovarianceError for a non positive definite S, scipy's for the rest."""
+    from slam.linalg import _whitened_gain_scipy, whitened_gain
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(k, k))
+    s: object = a @ a.T + (0.0 if kind == "singular" and k > 1 else 0.1) * np.eye(k)
+    if kind == "singular" and k > 1:
+        s = a[:, :1] @ a[:, :1].T  # rank 1
+    pht: object = rng.normal(size=(n, k))
+    nu = rng.normal(size=k)
+    if kind == "nan":
+        nu[0] = math.nan
+    if kind == "fortran":
+        s = np.asfortranarray(s)
+    if kind == "list":
+        pht = np.asarray(pht).tolist()
+    try:
+        want = _whitened_gain_scipy(s, pht, nu, "not pd")  # type: ignore[arg-type]
+    except Exception as exc:
+        with pytest.raises(type(exc)):
+            whitened_gain(s, pht, nu, "not pd")  # type: ignore[arg-type]
+        return
+    got = whitened_gain(s, pht, nu, "not pd")  # type: ignore[arg-type]
+    for x, y in zip(got, want, strict=True):
+        assert x.shape == y.shape and x.strides == y.strides and x.tobytes() == y.tobytes()
