@@ -487,7 +487,7 @@ class EkfSlam:
         block of the touched state (the full check is :meth:`check_covariance`)."""
         diag = np.diag(self.P)
         scale = max(1.0, float(np.max(diag)))
-        if not np.all(diag >= -_PSD_RTOL * scale):
+        if not (diag >= -_PSD_RTOL * scale).all():
             bad = int(np.argmin(diag))
             raise CovarianceError(f"covariance diagonal element {bad} is {self.P[bad, bad]:.3g}")
         w = _smallest_eigenvalue_if_not_pd(self.P[np.ix_(idx, idx)])

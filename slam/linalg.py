@@ -9,10 +9,12 @@ quadratic forms in closed form (no factorisation per block).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from slam.errors import CovarianceError
@@ -198,3 +200,31 @@ def _whitened_gain_scipy(
     w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
     y = scipy.linalg.solve_triangular(chol, nu, lower=True)
     return chol, w1, y
+
+
+def _plain_system(s: Any, nu: Any) -> bool:
+    """``s`` a finite float64 (m, m) array and ``nu`` a finite float64 (m,), m >= 1: what
+    the direct LAPACK paths take (anything else goes through scipy.linalg's checks)."""
+    return (type(s) is type(nu) is np.ndarray and s.dtype == nu.dtype == np.float64
+            and s.ndim == 2 and nu.ndim == 1 and 0 < s.shape[0] == s.shape[1] == nu.shape[0]
+            and bool(np.isfinite(s).all()) and bool(np.isfinite(nu).all()))
+
+
+def inverse_quadratic_form(s: np.ndarray, nu: np.ndarray) -> float:
+    """``nu' S^-1 nu`` by the Cholesky factorisation of ``s`` (a joint NIS), ``inf`` when
+    ``s`` is not positive definite: the numbers of ``scipy.linalg.cho_factor(s,
+    lower=True)`` and ``cho_solve`` (the same LAPACK calls, potrf then potrs, without their
+    wrappers; scipy's own path, checks and errors for anything but plain finite arrays)."""
+    if _plain_system(s, nu):
+        chol, info = _potrf(s, lower=1, overwrite_a=0, clean=0)
+        if info > 0:
+            return math.inf
+        if info == 0:
+            x, info = _potrs(chol, nu, lower=1, overwrite_b=0)
+            if info == 0:
+                return float(nu @ x)
+    try:
+        factor = scipy.linalg.cho_factor(s, lower=True)
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(nu @ scipy.linalg.cho_solve(factor, nu))

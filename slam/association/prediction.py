@@ -15,12 +15,16 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.linalg
 
 from slam.association.base import Scan
 from slam.ekf import EkfSlam, JointInnovation, noise_stack
 from slam.errors import ModelError
-from slam.linalg import blocks2, mahalanobis2, marginal_innovation_covariances
+from slam.linalg import (
+    blocks2,
+    inverse_quadratic_form,
+    mahalanobis2,
+    marginal_innovation_covariances,
+)
 from slam.sensor import FieldOfView, sensor_points
 from slam.stats import chi2_ppf
 
@@ -173,11 +177,7 @@ def joint_nis(
     nu, s = joint_innovation(ekf, scan, pairs, linearisation_pose)
     if nu.size == 0:
         return 0.0
-    try:
-        factor = scipy.linalg.cho_factor(s, lower=True)
-    except np.linalg.LinAlgError:
-        return math.inf
-    return float(nu @ scipy.linalg.cho_solve(factor, nu))
+    return inverse_quadratic_form(s, nu)  # scipy's cho_factor / cho_solve numbers
 
 
 def classify_unpaired(

@@ -89,7 +89,8 @@ class SensorFov:
 
 def _pose(pose: np.ndarray) -> np.ndarray:
     pose = np.asarray(pose, dtype=float)
-    if pose.shape != (3,) or not np.isfinite(pose).all():
+    # plain floats: numpy's reduction costs more than the check of three values
+    if pose.shape != (3,) or not all(map(math.isfinite, pose.tolist())):
         raise ModelError(f"pose must be a finite (3,) array, got shape {pose.shape}")
     return pose
 
@@ -178,7 +179,7 @@ class RangeBearingModel(_PointLandmarkModel):
     def _ranges(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = dx * dx + dy * dy
         r = np.sqrt(q)
-        if np.any(r < _MIN_RANGE_M):
+        if (r < _MIN_RANGE_M).any():
             raise ModelError("a landmark coincides with the sensor: bearing undefined")
         return q, r
 

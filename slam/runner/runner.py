@@ -532,7 +532,7 @@ class SlamRunner:
     def _observation_model(self, pending: list[PendingSet]) -> ObservationModel:
         mount = pending[0].obs.sensor_pose
         mount = self.sensor_pose if mount is None else mount
-        if not np.any(mount):
+        if not np.asarray(mount).any():
             return self.observation
         return MountedObservation(self.observation, mount)
 

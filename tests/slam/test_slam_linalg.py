@@ -332,3 +332,36 @@ def test_whitened_gain_is_scipys_bit_for_bit(k: int, n: int, seed: int, kind: st
     got = whitened_gain(s, pht, nu, "not pd")  # type: ignore[arg-type]
     for x, y in zip(got, want, strict=True):
         assert x.shape == y.shape and x.strides == y.strides and x.tobytes() == y.tobytes()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 10), st.integers(0, 2**32 - 1),
+       st.sampled_from(["pd", "singular", "indefinite", "nan", "list"]))
+def test_inverse_quadratic_form_is_scipys_cho_solve_bit_for_bit(
+        k: int, seed: int, kind: str) -> None:
+    from slam.linalg import inverse_quadratic_form
+
+    def reference(s: object, nu: object) -> float:
+        try:
+            factor = scipy.linalg.cho_factor(s, lower=True)
+        except np.linalg.LinAlgError:
+            return math.inf
+        return float(np.asarray(nu) @ scipy.linalg.cho_solve(factor, nu))
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(k, k))
+    s: object = {"pd": a @ a.T + 0.1 * np.eye(k), "singular": a[:, :1] @ a[:, :1].T,
+                 "indefinite": 0.5 * (a + a.T), "nan": a @ a.T, "list": a @ a.T}[kind]
+    nu: object = rng.normal(size=k)
+    if kind == "nan":
+        np.asarray(s)[0, 0] = math.nan
+    if kind == "list":
+        s = np.asarray(s).tolist()
+    try:
+        want = reference(s, nu)
+    except Exception as exc:
+        with pytest.raises(type(exc)):
+            inverse_quadratic_form(s, nu)  # type: ignore[arg-type]
+        return
+    got = inverse_quadratic_form(s, nu)  # type: ignore[arg-type]
+    assert got == want or (math.isnan(got) and math.isnan(want))
