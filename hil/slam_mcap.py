@@ -47,6 +47,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.internal.containers import RepeatedCompositeFieldContainer
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from logs import Recorder
@@ -134,6 +135,32 @@ def ellipse_spheres(xy: np.ndarray, covs: np.ndarray, color: Color,
         out.append(SpherePrimitive(pose=_pose(float(xy[j, 0]), float(xy[j, 1]), angle),
                                    size=Vector3(x=major, y=minor, z=0.05), color=color))
     return out
+
+
+def add_ellipse_spheres(spheres: RepeatedCompositeFieldContainer[SpherePrimitive],
+                        xy: np.ndarray, covs: np.ndarray, color: Color,
+                        n_sigma: float = 2.0) -> None:
+    """:func:`ellipse_spheres` appended to the repeated field ``spheres`` (a
+    ``SceneEntity.spheres``), each sphere filled in place: the same messages, without building
+    each one apart and copying it in (the map holds every landmark at 5 Hz)."""
+    if len(xy) == 0:
+        return
+    covs = np.asarray(covs, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    two_n = 2 * n_sigma
+    add = spheres.add
+    sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
+    for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
+            np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
+        angle = atan2(e11, e01)  # direction of the major axis
+        s = add()
+        position, orientation, size = s.pose.position, s.pose.orientation, s.size
+        position.x, position.y, position.z = x, y, 0.0
+        orientation.x, orientation.y = 0.0, 0.0
+        orientation.z, orientation.w = sin(angle / 2), cos(angle / 2)
+        size.x, size.y, size.z = two_n * sqrt(v_major), two_n * sqrt(v_minor), 0.05
+        s.color.CopyFrom(color)
 
 
 def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0.0) -> PointCloud:
@@ -271,17 +298,16 @@ class SlamRunWriter:
         """``/slam/map`` (ellipses and the path so far) and, with ``points``,
         ``/slam/landmark_points`` and ``/slam/path``."""
         rec = self.recorder
-        spheres = ellipse_spheres(np.asarray(landmarks_xy).reshape(-1, 2), landmark_covs,
-                                  ESTIMATE_COLOR)
         update, poses = self._sync_path()
         entity = update.entities[0]
         entity.timestamp.CopyFrom(_stamp(t_ns))
         del entity.spheres[:]
-        entity.spheres.extend(spheres)
+        xy = np.asarray(landmarks_xy).reshape(-1, 2)
+        add_ellipse_spheres(entity.spheres, xy, landmark_covs, ESTIMATE_COLOR)
         rec.write("/slam/map", update, log_time_ns=t_ns)
         if not self.points:
             return
-        ids = list(landmark_ids) if landmark_ids is not None else list(range(len(spheres)))
+        ids = list(landmark_ids) if landmark_ids is not None else list(range(len(xy)))
         rec.write("/slam/landmark_points", landmark_cloud(t_ns, landmarks_xy, ids),
                   log_time_ns=t_ns)
         poses.timestamp.CopyFrom(_stamp(t_ns))

@@ -84,3 +84,26 @@ def test_the_true_pose_at_a_decision_is_associate_by_times_pick(
         assert got is None
     else:
         assert got is not None and np.array_equal(got, poses[int(i_ref[0])])
+
+
+_COORD = st.one_of(st.floats(-1e3, 1e3), st.sampled_from([0.0, -0.0, 1e-300]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
+                          st.floats(0.0, 10.0)), max_size=8))
+def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
+        rows: list[tuple[float, float, float, float, float]]) -> None:
+    """add_ellipse_spheres (each sphere filled inside the entity) writes the bytes of
+    ellipse_spheres' messages copied in, zeros and signed zeros included."""
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+
+    from hil.slam_mcap import ESTIMATE_COLOR, add_ellipse_spheres, ellipse_spheres
+
+    xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
+    covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
+                     for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
+    built = SceneEntity(id="estimate", spheres=ellipse_spheres(xy, covs, ESTIMATE_COLOR))
+    filled = SceneEntity(id="estimate")
+    add_ellipse_spheres(filled.spheres, xy, covs, ESTIMATE_COLOR)
+    assert filled.SerializeToString() == built.SerializeToString()
