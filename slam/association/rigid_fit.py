@@ -12,12 +12,23 @@ import itertools
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from slam.association.lsda_frame import Pair, ScanCache, ScanFrame
 from slam.geometry import wrap_angle
 from slam.linalg import mahalanobis2
+
+
+@lru_cache(maxsize=64)
+def _pair_indices(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(k, 1)`` (every pair a < b of k items), cached per k and read-only:
+    made at every consensus, it cost more than the arithmetic on the pairs."""
+    a, b = np.triu_indices(k, 1)
+    a.flags.writeable = False
+    b.flags.writeable = False
+    return a, b
 
 
 def rot(angle_rad: float) -> np.ndarray:
@@ -128,7 +139,7 @@ def iter_consensus(
     obs = np.array([i for i, _ in pairs])
     cols = np.array([j for _, j in pairs])
     p, q = frame.p[obs], frame.q[cols]
-    a_idx, b_idx = np.triu_indices(k, 1)
+    a_idx, b_idx = _pair_indices(k)
     dp = p[b_idx] - p[a_idx]
     dq = q[b_idx] - q[a_idx]
     phi = np.arctan2(dp[:, 1], dp[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0])
