@@ -42,6 +42,7 @@ from slam.linalg import (
     mahalanobis2,
     pair_indices,
     stacked_jacobian,
+    submatrix,
     whitened_gain,
 )
 from slam.models.motion import FejMotionModel, MotionModel
@@ -428,7 +429,7 @@ class EkfSlam:
             dpose[2] = wrap_angle(float(dpose[2]))
             nu = self.observation.residual(nu, h_pose @ dpose)
         hc = stacked_jacobian(h_pose, h_lm)
-        s = hc @ self.P[np.ix_(idx, idx)] @ hc.T + block_diag2(r)
+        s = hc @ submatrix(self.P, idx, idx) @ hc.T + block_diag2(r)
         return JointInnovation(idx=idx, nu=nu.reshape(-1), S=0.5 * (s + s.T), H=hc)
 
     def trial_update(
@@ -490,7 +491,7 @@ class EkfSlam:
         if not (diag >= -_PSD_RTOL * scale).all():
             bad = int(np.argmin(diag))
             raise CovarianceError(f"covariance diagonal element {bad} is {self.P[bad, bad]:.3g}")
-        w = _smallest_eigenvalue_if_not_pd(self.P[np.ix_(idx, idx)])
+        w = _smallest_eigenvalue_if_not_pd(submatrix(self.P, idx, idx))
         if w is not None and w < -_PSD_RTOL * scale:
             raise CovarianceError(
                 "covariance of the updated states is not positive semi-definite "
@@ -717,7 +718,7 @@ class TrialUpdate:
         """Rows ``rows`` of ``W = P H' L^-T`` (r, 2k)."""
         self._check()
         inn = self.innovation
-        return self._p[np.ix_(rows, inn.idx)] @ inn.H.T @ self.l_inv.T
+        return submatrix(self._p, rows, inn.idx) @ inn.H.T @ self.l_inv.T
 
     def _pose_gain(self) -> np.ndarray:
         if self._pose_rows is None:

@@ -46,15 +46,26 @@ def pair_indices(first: np.ndarray) -> np.ndarray:
     return (first[:, None] + np.arange(2)).reshape(-1)
 
 
+def submatrix(a: np.ndarray, rows: Any, cols: Any) -> np.ndarray:
+    """``a[np.ix_(rows, cols)]``: the rows ``rows`` and columns ``cols`` of ``a``. For two 1-D
+    integer index arrays the same gather through broadcast indices, without ``np.ix_``'s
+    conversions (which cost more than the gather of a scan's few rows); anything else (lists,
+    masks, empty sequences) through ``np.ix_`` itself."""
+    r, c = np.asarray(rows), np.asarray(cols)
+    if r.ndim == c.ndim == 1 and r.dtype.kind in "iu" and c.dtype.kind in "iu":
+        return a[r[:, None], c]
+    return a[np.ix_(rows, cols)]
+
+
+#: the row and column offsets of a 2 x 2 block, for one gather of many blocks
+_BLOCK_ROWS = np.array([[0, 0], [1, 1]], dtype=np.intp)
+_BLOCK_COLS = np.array([[0, 1], [0, 1]], dtype=np.intp)
+
+
 def blocks2(p: np.ndarray, first: np.ndarray) -> np.ndarray:
     """The (n, 2, 2) diagonal blocks ``p[f:f+2, f:f+2]`` of a square matrix, one per ``f``."""
-    first = np.asarray(first, dtype=np.intp)
-    out = np.empty((first.size, 2, 2))
-    out[:, 0, 0] = p[first, first]
-    out[:, 0, 1] = p[first, first + 1]
-    out[:, 1, 0] = p[first + 1, first]
-    out[:, 1, 1] = p[first + 1, first + 1]
-    return out
+    f = np.asarray(first, dtype=np.intp).reshape(-1, 1, 1)
+    return np.asarray(p[f + _BLOCK_ROWS, f + _BLOCK_COLS], dtype=float)  # one gather
 
 
 def semidefinite_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:

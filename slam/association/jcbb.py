@@ -41,7 +41,7 @@ from slam.association.prediction import (
 )
 from slam.association.settings import DEFAULT_NODE_BUDGET, GatedAssociator, JointGateOptions
 from slam.ekf import EkfSlam
-from slam.linalg import mahalanobis2, stacked_jacobian
+from slam.linalg import mahalanobis2, stacked_jacobian, submatrix
 
 __all__ = ["DEFAULT_NODE_BUDGET", "JcbbAssociator", "JcbbOutcome", "jcbb_result", "jcbb_search"]
 
@@ -64,7 +64,7 @@ def candidate_covariances(ekf: EkfSlam, pred: Prediction, cols: np.ndarray) -> n
     """``H P H'`` (2c, 2c) of the predicted landmarks ``cols`` (without measurement noise)."""
     idx = ekf.state_indices([int(s) for s in pred.slots[cols]])
     h = stacked_jacobian(pred.H_pose[cols], pred.H_landmark[cols])
-    g = h @ ekf.P[np.ix_(idx, idx)] @ h.T
+    g = h @ submatrix(ekf.P, idx, idx) @ h.T
     return 0.5 * (g + g.T)
 
 
@@ -120,7 +120,7 @@ def jcbb_search(
         cand_loc.append(loc.tolist())
         cand_nu.append(obs_model.residual(np.broadcast_to(z[i], (js.size, 2)), pred.zhat[js]))
         gcols = np.stack((2 * loc, 2 * loc + 1), axis=1).reshape(-1)
-        blocks = g[np.ix_(gcols, gcols)].reshape(js.size, 2, js.size, 2)
+        blocks = submatrix(g, gcols, gcols).reshape(js.size, 2, js.size, 2)
         cand_s.append(blocks[np.arange(js.size), :, np.arange(js.size), :] + r[i])
         cand_g.append(g[:, gcols])
     gates = [chi2_gate(2 * k, joint_p) for k in range(1, len(order) + 1)]

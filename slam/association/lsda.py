@@ -41,7 +41,7 @@ from slam.association.pipeline import PipelineOptions, ScanRng, Tally, VerifiedP
 from slam.association.tsp import tour_edges
 from slam.association.verification import Hypothesis, verify
 from slam.errors import SlamError
-from slam.linalg import pair_indices
+from slam.linalg import pair_indices, submatrix
 
 #: unary score of "new" (docs/slam_association.md section 4, step 3: "a constant penalty about 6")
 DEFAULT_NEW_PENALTY = 6.0
@@ -83,7 +83,7 @@ def chain_geometry(frame: ScanFrame) -> _ChainGeometry:
     diff = lms[:, None, :] - lms[None, :, :]  # world frame
     u = diff / np.maximum(np.hypot(diff[..., 0], diff[..., 1]), 1e-12)[..., None]
     idx = pair_indices(frame.ekf.landmark_rows(slots))
-    block = frame.ekf.P[np.ix_(idx, idx)].reshape(cols.size, 2, cols.size, 2)
+    block = submatrix(frame.ekf.P, idx, idx).reshape(cols.size, 2, cols.size, 2)
     cross = block.transpose(0, 2, 1, 3)  # (c, c, 2, 2): cov(l_j, l_k)
     own = frame.lm_cov_world[cols]
     var = (

@@ -35,7 +35,7 @@ from slam.association.rigid_fit import (
 )
 from slam.ekf import TrialUpdate
 from slam.errors import CovarianceError
-from slam.linalg import mahalanobis2, marginal_innovation_covariances
+from slam.linalg import mahalanobis2, marginal_innovation_covariances, submatrix
 
 _UNASSIGNABLE = 1e9  # cost of a forbidden pairing in the assignment problem
 
@@ -135,7 +135,7 @@ def reassign(frame: ScanFrame, cost: np.ndarray) -> list[Pair]:
     cols = np.flatnonzero(allowed.any(axis=0))
     if rows.size == 0:
         return []
-    sub = np.where(allowed[np.ix_(rows, cols)], cost[np.ix_(rows, cols)], _UNASSIGNABLE)
+    sub = np.where(submatrix(allowed, rows, cols), submatrix(cost, rows, cols), _UNASSIGNABLE)
     dummy = np.full((rows.size, rows.size), _UNASSIGNABLE)
     np.fill_diagonal(dummy, frame.gate)
     r_idx, c_idx = linear_sum_assignment(np.hstack((sub, dummy)))
@@ -190,7 +190,7 @@ def jc_verify(
             nu_k, sol = nu, trial.l_inv.T @ half
         else:
             idx = np.array([[2 * a, 2 * a + 1] for a in keep]).reshape(-1)
-            nu_k, s_k = nu[idx], s[np.ix_(idx, idx)]
+            nu_k, s_k = nu[idx], submatrix(s, idx, idx)
             try:
                 chol = np.linalg.cholesky(s_k)
             except np.linalg.LinAlgError:

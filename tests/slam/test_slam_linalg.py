@@ -365,3 +365,23 @@ def test_inverse_quadratic_form_is_scipys_cho_solve_bit_for_bit(
         return
     got = inverse_quadratic_form(s, nu)  # type: ignore[arg-type]
     assert got == want or (math.isnan(got) and math.isnan(want))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 12), st.lists(st.integers(0, 11), max_size=8),
+       st.lists(st.integers(0, 11), max_size=8), st.sampled_from(["array", "list", "mask"]))
+def test_submatrix_is_np_ix_s_gather(n: int, rows: list[int], cols: list[int],
+                                     kind: str) -> None:
+    from slam.linalg import submatrix
+
+    a = np.arange(float(n * n)).reshape(n, n)
+    r, c = [i % n for i in rows], [j % n for j in cols]
+    args: tuple[object, object] = (np.array(r, dtype=np.intp), np.array(c, dtype=np.intp))
+    if kind == "list":
+        args = (r, c)
+    elif kind == "mask":
+        args = (np.isin(np.arange(n), r), np.isin(np.arange(n), c))
+    want = a[np.ix_(*args)]
+    got = submatrix(a, *args)
+    assert got.shape == want.shape and got.dtype == want.dtype
+    assert got.tobytes() == want.tobytes() and got.strides == want.strides
