@@ -32,10 +32,8 @@ from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
@@ -45,13 +43,13 @@ from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
-from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.internal.containers import RepeatedCompositeFieldContainer
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from logs import Recorder
 from logs.schemas import (
+    CODEC,
     AssociationPair,
     LandmarkObservation,
     LandmarkObservations,
@@ -174,6 +172,70 @@ def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0
                        fields=fields, data=data)
     cloud.pose.orientation.w = 1.0
     return cloud
+
+
+#: a detection's label by its decision
+_LABELS = {"paired": "L{}", "new": "new L{}", "discarded": "discarded", "left out": "moving"}
+
+
+def detection_annotations(t_ns: int, pixels: Sequence[np.ndarray],
+                          outcome: Sequence[tuple[str, int | None]],
+                          true_ids: Sequence[int] | None = None) -> ImageAnnotations:
+    """The ``/slam/detections`` message of :meth:`SlamRunWriter.write_detections`, each
+    annotation filled in place in the message (a frame's few outlines: building each part
+    apart and copying it in was most of the time; the same bytes)."""
+    ts = _stamp(t_ns)
+    msg = ImageAnnotations()
+    add_points, add_text = msg.points.add, msg.texts.add
+    for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
+        colour = DETECTION_COLORS[what]
+        ann = add_points()
+        ann.timestamp.CopyFrom(ts)
+        ann.type = PointsAnnotation.LINE_LOOP
+        add_point = ann.points.add
+        for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist():
+            add_point(x=u, y=v)
+        ann.outline_color.CopyFrom(colour)
+        ann.thickness = 3.0
+        meta = ann.metadata
+        meta.add(key="observation", value=str(i))
+        meta.add(key="decision", value=what)
+        meta.add(key="landmark_id", value="" if lid is None else str(lid))
+        label = _LABELS[what].format(lid)
+        if true_ids is not None:
+            meta.add(key="true_id", value=str(true_ids[i]))
+            label += f" (true {true_ids[i]})"
+        if len(ann.points):
+            text = add_text()
+            text.timestamp.CopyFrom(ts)
+            text.position.CopyFrom(ann.points[0])
+            text.text = label
+            text.font_size = 14.0
+            text.text_color.CopyFrom(colour)
+    return msg
+
+
+_OBSERVATIONS_SCHEMA = CODEC.schema_name(LandmarkObservations)
+
+
+def observations_bytes(t_ns: int, z: np.ndarray, noise_cov: np.ndarray,
+                       true_ids: Sequence[int] | None) -> bytes:
+    """The observations used by a decision as a serialized ``hil.LandmarkObservations``:
+    ``z`` (k, 2), ``noise_cov`` (2, 2) shared or (k, 2, 2), the true ids or None. The bytes
+    ``logs.schemas.CODEC`` writes for the dataclasses (``Recorder.write``), from the protobuf
+    messages built at once (the dataclasses and their conversion cost twice as much)."""
+    obs_pb = CODEC.message_class(LandmarkObservation)
+    covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
+    rows = zip(np.asarray(z, dtype=float).reshape(-1, 2).tolist(),
+               np.asarray(covs, dtype=float).reshape(-1, 4).tolist())
+    if true_ids is None:
+        observations = [obs_pb(range_m=r, bearing_rad=b, covariance=c, moving=False)
+                        for (r, b), c in rows]
+    else:
+        observations = [obs_pb(range_m=r, bearing_rad=b, covariance=c, moving=False,
+                               true_id=int(t)) for ((r, b), c), t in zip(rows, true_ids)]
+    return CODEC.message_class(LandmarkObservations)(
+        stamp_ns=t_ns, observations=observations).SerializeToString()
 
 
 @dataclass
@@ -340,26 +402,8 @@ class SlamRunWriter:
         observation's outline ``pixels[i]`` (k, 2) coloured by ``outcome[i]`` = (``"paired"``
         | ``"new"`` | ``"discarded"`` | ``"left out"``, the landmark id or None), with a label
         (``L<id>``, and the true id when known)."""
-        ts = _stamp(t_ns)
-        points, texts = [], []
-        for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
-            colour = DETECTION_COLORS[what]
-            pts = [Point2(x=float(u), y=float(v)) for u, v in np.asarray(px).reshape(-1, 2)]
-            meta = [KeyValuePair(key="observation", value=str(i)),
-                    KeyValuePair(key="decision", value=what),
-                    KeyValuePair(key="landmark_id", value="" if lid is None else str(lid))]
-            label = {"paired": f"L{lid}", "new": f"new L{lid}", "discarded": "discarded",
-                     "left out": "moving"}[what]
-            if true_ids is not None:
-                meta.append(KeyValuePair(key="true_id", value=str(true_ids[i])))
-                label += f" (true {true_ids[i]})"
-            points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
-                                           points=pts, outline_color=colour, thickness=3.0,
-                                           metadata=meta))
-            if pts:
-                texts.append(TextAnnotation(timestamp=ts, position=pts[0], text=label,
-                                            font_size=14.0, text_color=colour))
-        self.recorder.write("/slam/detections", ImageAnnotations(points=points, texts=texts),
+        self.recorder.write("/slam/detections", detection_annotations(t_ns, pixels, outcome,
+                                                                      true_ids),
                             log_time_ns=t_ns)
 
     def _write_observations(self, t_ns: int, z: np.ndarray, noise_cov: np.ndarray,
@@ -367,18 +411,8 @@ class SlamRunWriter:
                             new: list[int], discarded: list[int], joint_nis: float,
                             fallbacks: Sequence[object]) -> None:
         rec = self.recorder
-        covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
-        observations = tuple(
-            LandmarkObservation(
-                range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
-                covariance=tuple(float(v) for v in covs[i].ravel()),
-                true_id=None if true_ids is None else int(true_ids[i]),
-            )
-            for i in range(len(z))
-        )
-        rec.write("/perception/landmarks",
-                  LandmarkObservations(stamp_ns=t_ns, observations=observations),
-                  log_time_ns=t_ns)
+        rec.write_encoded("/perception/landmarks", _OBSERVATIONS_SCHEMA, CODEC.file_descriptor_set,
+                          observations_bytes(t_ns, z, noise_cov, true_ids), log_time_ns=t_ns)
         rec.write(
             "/slam/associations",
             SlamAssociations(

@@ -107,3 +107,80 @@ def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
     filled = SceneEntity(id="estimate")
     add_ellipse_spheres(filled.spheres, xy, covs, ESTIMATE_COLOR)
     assert filled.SerializeToString() == built.SerializeToString()
+
+
+def _detections_built_apart(t_ns: int, pixels: list[np.ndarray],
+                            outcome: list[tuple[str, int | None]],
+                            true_ids: list[int] | None) -> bytes:
+    """write_detections' message as it was built (each part apart, then copied in): the
+    reference of the in-place version."""
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+    from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
+    from foxglove_schemas_protobuf.Point2_pb2 import Point2
+    from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+    from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from hil.slam_mcap import DETECTION_COLORS
+
+    ts = Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
+    points, texts = [], []
+    for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
+        colour = DETECTION_COLORS[what]
+        pts = [Point2(x=float(u), y=float(v)) for u, v in np.asarray(px).reshape(-1, 2)]
+        meta = [KeyValuePair(key="observation", value=str(i)),
+                KeyValuePair(key="decision", value=what),
+                KeyValuePair(key="landmark_id", value="" if lid is None else str(lid))]
+        label = {"paired": f"L{lid}", "new": f"new L{lid}", "discarded": "discarded",
+                 "left out": "moving"}[what]
+        if true_ids is not None:
+            meta.append(KeyValuePair(key="true_id", value=str(true_ids[i])))
+            label += f" (true {true_ids[i]})"
+        points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
+                                       points=pts, outline_color=colour, thickness=3.0,
+                                       metadata=meta))
+        if pts:
+            texts.append(TextAnnotation(timestamp=ts, position=pts[0], text=label,
+                                        font_size=14.0, text_color=colour))
+    return ImageAnnotations(points=points, texts=texts).SerializeToString()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.sampled_from(["paired", "new", "discarded",
+                                                               "left out"]),
+                          st.one_of(st.none(), st.integers(0, 99)), st.integers(-1, 99)),
+                max_size=6),
+       st.booleans(), st.booleans(), st.integers(0, 2 * 10**9), st.integers(0, 2**32 - 1))
+def test_detections_filled_in_place_are_the_message_built_apart(
+        rows: list[tuple[int, str, int | None, int]], with_ids: bool, float32: bool,
+        t_ns: int, seed: int) -> None:
+    from hil.slam_mcap import detection_annotations
+
+    rng = np.random.default_rng(seed)
+    pixels = [rng.uniform(-1.0, 640.0, (k, 2)).round(int(rng.integers(0, 3)))
+              .astype(np.float32 if float32 else float) for k, *_ in rows]
+    if pixels and pixels[0].size:
+        pixels[0][0] = 0.0  # a corner at the origin: its point is still written
+    outcome = [(what, lid) for _, what, lid, _ in rows]
+    ids = [t for *_, t in rows] if with_ids else None
+    got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
+    assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 6), st.booleans(), st.booleans(), st.integers(0, 2**32 - 1))
+def test_the_decisions_observations_are_the_bytes_the_dataclasses_give(
+        k: int, shared: bool, with_ids: bool, seed: int) -> None:
+    from hil.slam_mcap import observations_bytes
+    from logs.schemas import CODEC, LandmarkObservation, LandmarkObservations
+
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-5, 5, (k, 2)).round(int(rng.integers(0, 3)))  # zeros too
+    noise = rng.uniform(0, 1, (2, 2)) if shared else rng.uniform(0, 1, (k, 2, 2))
+    ids = [int(v) for v in rng.integers(-1, 3, k)] if with_ids else None
+    covs = noise if noise.ndim == 3 else np.broadcast_to(noise, (k, 2, 2))
+    want = CODEC.encode(LandmarkObservations(stamp_ns=T0, observations=tuple(
+        LandmarkObservation(range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
+                            covariance=tuple(float(v) for v in covs[i].ravel()),
+                            true_id=None if ids is None else ids[i]) for i in range(k))))
+    assert observations_bytes(T0, z, noise, ids) == want
