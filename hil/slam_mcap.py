@@ -49,7 +49,6 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from logs import Recorder
 from logs.schemas import (
-    CODEC,
     AssociationPair,
     LandmarkObservation,
     LandmarkObservations,
@@ -213,29 +212,6 @@ def detection_annotations(t_ns: int, pixels: Sequence[np.ndarray],
             text.font_size = 14.0
             text.text_color.CopyFrom(colour)
     return msg
-
-
-_OBSERVATIONS_SCHEMA = CODEC.schema_name(LandmarkObservations)
-
-
-def observations_bytes(t_ns: int, z: np.ndarray, noise_cov: np.ndarray,
-                       true_ids: Sequence[int] | None) -> bytes:
-    """The observations used by a decision as a serialized ``hil.LandmarkObservations``:
-    ``z`` (k, 2), ``noise_cov`` (2, 2) shared or (k, 2, 2), the true ids or None. The bytes
-    ``logs.schemas.CODEC`` writes for the dataclasses (``Recorder.write``), from the protobuf
-    messages built at once (the dataclasses and their conversion cost twice as much)."""
-    obs_pb = CODEC.message_class(LandmarkObservation)
-    covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
-    rows = zip(np.asarray(z, dtype=float).reshape(-1, 2).tolist(),
-               np.asarray(covs, dtype=float).reshape(-1, 4).tolist())
-    if true_ids is None:
-        observations = [obs_pb(range_m=r, bearing_rad=b, covariance=c, moving=False)
-                        for (r, b), c in rows]
-    else:
-        observations = [obs_pb(range_m=r, bearing_rad=b, covariance=c, moving=False,
-                               true_id=int(t)) for ((r, b), c), t in zip(rows, true_ids)]
-    return CODEC.message_class(LandmarkObservations)(
-        stamp_ns=t_ns, observations=observations).SerializeToString()
 
 
 @dataclass
@@ -411,8 +387,18 @@ class SlamRunWriter:
                             new: list[int], discarded: list[int], joint_nis: float,
                             fallbacks: Sequence[object]) -> None:
         rec = self.recorder
-        rec.write_encoded("/perception/landmarks", _OBSERVATIONS_SCHEMA, CODEC.file_descriptor_set,
-                          observations_bytes(t_ns, z, noise_cov, true_ids), log_time_ns=t_ns)
+        covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
+        observations = tuple(
+            LandmarkObservation(
+                range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
+                covariance=tuple(float(v) for v in covs[i].ravel()),
+                true_id=None if true_ids is None else int(true_ids[i]),
+            )
+            for i in range(len(z))
+        )
+        rec.write("/perception/landmarks",
+                  LandmarkObservations(stamp_ns=t_ns, observations=observations),
+                  log_time_ns=t_ns)
         rec.write(
             "/slam/associations",
             SlamAssociations(

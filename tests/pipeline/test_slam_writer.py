@@ -165,22 +165,3 @@ def test_detections_filled_in_place_are_the_message_built_apart(
     ids = [t for *_, t in rows] if with_ids else None
     got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
     assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
-
-
-@settings(max_examples=150, deadline=None)
-@given(st.integers(0, 6), st.booleans(), st.booleans(), st.integers(0, 2**32 - 1))
-def test_the_decisions_observations_are_the_bytes_the_dataclasses_give(
-        k: int, shared: bool, with_ids: bool, seed: int) -> None:
-    from hil.slam_mcap import observations_bytes
-    from logs.schemas import CODEC, LandmarkObservation, LandmarkObservations
-
-    rng = np.random.default_rng(seed)
-    z = rng.uniform(-5, 5, (k, 2)).round(int(rng.integers(0, 3)))  # zeros too
-    noise = rng.uniform(0, 1, (2, 2)) if shared else rng.uniform(0, 1, (k, 2, 2))
-    ids = [int(v) for v in rng.integers(-1, 3, k)] if with_ids else None
-    covs = noise if noise.ndim == 3 else np.broadcast_to(noise, (k, 2, 2))
-    want = CODEC.encode(LandmarkObservations(stamp_ns=T0, observations=tuple(
-        LandmarkObservation(range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
-                            covariance=tuple(float(v) for v in covs[i].ravel()),
-                            true_id=None if ids is None else ids[i]) for i in range(k))))
-    assert observations_bytes(T0, z, noise, ids) == want
