@@ -32,10 +32,8 @@ from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
@@ -45,8 +43,8 @@ from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
-from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.internal.containers import RepeatedCompositeFieldContainer
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from logs import Recorder
@@ -136,6 +134,32 @@ def ellipse_spheres(xy: np.ndarray, covs: np.ndarray, color: Color,
     return out
 
 
+def add_ellipse_spheres(spheres: RepeatedCompositeFieldContainer[SpherePrimitive],
+                        xy: np.ndarray, covs: np.ndarray, color: Color,
+                        n_sigma: float = 2.0) -> None:
+    """:func:`ellipse_spheres` appended to the repeated field ``spheres`` (a
+    ``SceneEntity.spheres``), each sphere filled in place: the same messages, without building
+    each one apart and copying it in (the map holds every landmark at 5 Hz)."""
+    if len(xy) == 0:
+        return
+    covs = np.asarray(covs, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    two_n = 2 * n_sigma
+    add = spheres.add
+    sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
+    for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
+            np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
+        angle = atan2(e11, e01)  # direction of the major axis
+        s = add()
+        position, orientation, size = s.pose.position, s.pose.orientation, s.size
+        position.x, position.y, position.z = x, y, 0.0
+        orientation.x, orientation.y = 0.0, 0.0
+        orientation.z, orientation.w = sin(angle / 2), cos(angle / 2)
+        size.x, size.y, size.z = two_n * sqrt(v_major), two_n * sqrt(v_minor), 0.05
+        s.color.CopyFrom(color)
+
+
 def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0.0) -> PointCloud:
     """Landmark means as a ``foxglove.PointCloud`` (x, y, z float32 and id uint32, stride 16)."""
     data = b"".join(struct.pack("<fffI", float(x), float(y), z_m, int(i) & 0xFFFFFFFF)
@@ -147,6 +171,47 @@ def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0
                        fields=fields, data=data)
     cloud.pose.orientation.w = 1.0
     return cloud
+
+
+#: a detection's label by its decision
+_LABELS = {"paired": "L{}", "new": "new L{}", "discarded": "discarded", "left out": "moving"}
+
+
+def detection_annotations(t_ns: int, pixels: Sequence[np.ndarray],
+                          outcome: Sequence[tuple[str, int | None]],
+                          true_ids: Sequence[int] | None = None) -> ImageAnnotations:
+    """The ``/slam/detections`` message of :meth:`SlamRunWriter.write_detections`, each
+    annotation filled in place in the message (a frame's few outlines: building each part
+    apart and copying it in was most of the time; the same bytes)."""
+    ts = _stamp(t_ns)
+    msg = ImageAnnotations()
+    add_points, add_text = msg.points.add, msg.texts.add
+    for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
+        colour = DETECTION_COLORS[what]
+        ann = add_points()
+        ann.timestamp.CopyFrom(ts)
+        ann.type = PointsAnnotation.LINE_LOOP
+        add_point = ann.points.add
+        for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist():
+            add_point(x=u, y=v)
+        ann.outline_color.CopyFrom(colour)
+        ann.thickness = 3.0
+        meta = ann.metadata
+        meta.add(key="observation", value=str(i))
+        meta.add(key="decision", value=what)
+        meta.add(key="landmark_id", value="" if lid is None else str(lid))
+        label = _LABELS[what].format(lid)
+        if true_ids is not None:
+            meta.add(key="true_id", value=str(true_ids[i]))
+            label += f" (true {true_ids[i]})"
+        if len(ann.points):
+            text = add_text()
+            text.timestamp.CopyFrom(ts)
+            text.position.CopyFrom(ann.points[0])
+            text.text = label
+            text.font_size = 14.0
+            text.text_color.CopyFrom(colour)
+    return msg
 
 
 @dataclass
@@ -271,17 +336,16 @@ class SlamRunWriter:
         """``/slam/map`` (ellipses and the path so far) and, with ``points``,
         ``/slam/landmark_points`` and ``/slam/path``."""
         rec = self.recorder
-        spheres = ellipse_spheres(np.asarray(landmarks_xy).reshape(-1, 2), landmark_covs,
-                                  ESTIMATE_COLOR)
         update, poses = self._sync_path()
         entity = update.entities[0]
         entity.timestamp.CopyFrom(_stamp(t_ns))
         del entity.spheres[:]
-        entity.spheres.extend(spheres)
+        xy = np.asarray(landmarks_xy).reshape(-1, 2)
+        add_ellipse_spheres(entity.spheres, xy, landmark_covs, ESTIMATE_COLOR)
         rec.write("/slam/map", update, log_time_ns=t_ns)
         if not self.points:
             return
-        ids = list(landmark_ids) if landmark_ids is not None else list(range(len(spheres)))
+        ids = list(landmark_ids) if landmark_ids is not None else list(range(len(xy)))
         rec.write("/slam/landmark_points", landmark_cloud(t_ns, landmarks_xy, ids),
                   log_time_ns=t_ns)
         poses.timestamp.CopyFrom(_stamp(t_ns))
@@ -314,26 +378,8 @@ class SlamRunWriter:
         observation's outline ``pixels[i]`` (k, 2) coloured by ``outcome[i]`` = (``"paired"``
         | ``"new"`` | ``"discarded"`` | ``"left out"``, the landmark id or None), with a label
         (``L<id>``, and the true id when known)."""
-        ts = _stamp(t_ns)
-        points, texts = [], []
-        for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
-            colour = DETECTION_COLORS[what]
-            pts = [Point2(x=float(u), y=float(v)) for u, v in np.asarray(px).reshape(-1, 2)]
-            meta = [KeyValuePair(key="observation", value=str(i)),
-                    KeyValuePair(key="decision", value=what),
-                    KeyValuePair(key="landmark_id", value="" if lid is None else str(lid))]
-            label = {"paired": f"L{lid}", "new": f"new L{lid}", "discarded": "discarded",
-                     "left out": "moving"}[what]
-            if true_ids is not None:
-                meta.append(KeyValuePair(key="true_id", value=str(true_ids[i])))
-                label += f" (true {true_ids[i]})"
-            points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
-                                           points=pts, outline_color=colour, thickness=3.0,
-                                           metadata=meta))
-            if pts:
-                texts.append(TextAnnotation(timestamp=ts, position=pts[0], text=label,
-                                            font_size=14.0, text_color=colour))
-        self.recorder.write("/slam/detections", ImageAnnotations(points=points, texts=texts),
+        self.recorder.write("/slam/detections", detection_annotations(t_ns, pixels, outcome,
+                                                                      true_ids),
                             log_time_ns=t_ns)
 
     def _write_observations(self, t_ns: int, z: np.ndarray, noise_cov: np.ndarray,

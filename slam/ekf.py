@@ -42,6 +42,7 @@ from slam.linalg import (
     mahalanobis2,
     pair_indices,
     stacked_jacobian,
+    submatrix,
     whitened_gain,
 )
 from slam.models.motion import FejMotionModel, MotionModel
@@ -123,10 +124,15 @@ class UpdateInnovation:
         return int(self.nu.shape[0])
 
     def pair_nis(self) -> np.ndarray:
-        """Each observation's NIS (k,) under its own 2 x 2 block of S (2 degrees of freedom)."""
-        k = self.nu.shape[0] // 2
-        blocks = self.S.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
-        return mahalanobis2(self.nu.reshape(k, 2), blocks)
+        """Each observation's NIS (k,) under its own 2 x 2 block of S (2 degrees of freedom);
+        computed once (the runner and the writers both ask), a fresh copy each call."""
+        done = self.__dict__.get("_pair_nis")
+        if done is None:
+            k = self.nu.shape[0] // 2
+            blocks = self.S.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
+            done = mahalanobis2(self.nu.reshape(k, 2), blocks)
+            self.__dict__["_pair_nis"] = done  # frozen: not a field, not compared
+        return done.copy()
 
 
 class EkfSlam:
@@ -371,7 +377,7 @@ class EkfSlam:
         k = control.shape[0] if control.ndim == 1 else -1
         if q.shape != (k, k):
             raise ModelError(f"control_cov must be ({k}, {k}), got {q.shape}")
-        if not np.isfinite(q).all():
+        if not all(map(math.isfinite, q.ravel().tolist())):  # plain floats: cheaper here
             raise ModelError("control_cov must be finite")
         if dt_s is None:
             if getattr(self.motion, "needs_dt_s", True):
@@ -423,7 +429,7 @@ class EkfSlam:
             dpose[2] = wrap_angle(float(dpose[2]))
             nu = self.observation.residual(nu, h_pose @ dpose)
         hc = stacked_jacobian(h_pose, h_lm)
-        s = hc @ self.P[np.ix_(idx, idx)] @ hc.T + block_diag2(r)
+        s = hc @ submatrix(self.P, idx, idx) @ hc.T + block_diag2(r)
         return JointInnovation(idx=idx, nu=nu.reshape(-1), S=0.5 * (s + s.T), H=hc)
 
     def trial_update(
@@ -482,10 +488,10 @@ class EkfSlam:
         block of the touched state (the full check is :meth:`check_covariance`)."""
         diag = np.diag(self.P)
         scale = max(1.0, float(np.max(diag)))
-        if not np.all(diag >= -_PSD_RTOL * scale):
+        if not (diag >= -_PSD_RTOL * scale).all():
             bad = int(np.argmin(diag))
             raise CovarianceError(f"covariance diagonal element {bad} is {self.P[bad, bad]:.3g}")
-        w = _smallest_eigenvalue_if_not_pd(self.P[np.ix_(idx, idx)])
+        w = _smallest_eigenvalue_if_not_pd(submatrix(self.P, idx, idx))
         if w is not None and w < -_PSD_RTOL * scale:
             raise CovarianceError(
                 "covariance of the updated states is not positive semi-definite "
@@ -712,7 +718,7 @@ class TrialUpdate:
         """Rows ``rows`` of ``W = P H' L^-T`` (r, 2k)."""
         self._check()
         inn = self.innovation
-        return self._p[np.ix_(rows, inn.idx)] @ inn.H.T @ self.l_inv.T
+        return submatrix(self._p, rows, inn.idx) @ inn.H.T @ self.l_inv.T
 
     def _pose_gain(self) -> np.ndarray:
         if self._pose_rows is None:

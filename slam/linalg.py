@@ -8,8 +8,14 @@ quadratic forms in closed form (no factorisation per block).
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from slam.errors import CovarianceError
 
@@ -40,15 +46,26 @@ def pair_indices(first: np.ndarray) -> np.ndarray:
     return (first[:, None] + np.arange(2)).reshape(-1)
 
 
+def submatrix(a: np.ndarray, rows: Any, cols: Any) -> np.ndarray:
+    """``a[np.ix_(rows, cols)]``: the rows ``rows`` and columns ``cols`` of ``a``. For two 1-D
+    integer index arrays the same gather through broadcast indices, without ``np.ix_``'s
+    conversions (which cost more than the gather of a scan's few rows); anything else (lists,
+    masks, empty sequences) through ``np.ix_`` itself."""
+    r, c = np.asarray(rows), np.asarray(cols)
+    if r.ndim == c.ndim == 1 and r.dtype.kind in "iu" and c.dtype.kind in "iu":
+        return a[r[:, None], c]
+    return a[np.ix_(rows, cols)]
+
+
+#: the row and column offsets of a 2 x 2 block, for one gather of many blocks
+_BLOCK_ROWS = np.array([[0, 0], [1, 1]], dtype=np.intp)
+_BLOCK_COLS = np.array([[0, 1], [0, 1]], dtype=np.intp)
+
+
 def blocks2(p: np.ndarray, first: np.ndarray) -> np.ndarray:
     """The (n, 2, 2) diagonal blocks ``p[f:f+2, f:f+2]`` of a square matrix, one per ``f``."""
-    first = np.asarray(first, dtype=np.intp)
-    out = np.empty((first.size, 2, 2))
-    out[:, 0, 0] = p[first, first]
-    out[:, 0, 1] = p[first, first + 1]
-    out[:, 1, 0] = p[first + 1, first]
-    out[:, 1, 1] = p[first + 1, first + 1]
-    return out
+    f = np.asarray(first, dtype=np.intp).reshape(-1, 1, 1)
+    return np.asarray(p[f + _BLOCK_ROWS, f + _BLOCK_COLS], dtype=float)  # one gather
 
 
 def semidefinite_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:
@@ -71,6 +88,51 @@ def semidefinite_problem(q: np.ndarray, rtol: float = 1e-9) -> str | None:
         w = float(np.linalg.eigvalsh(0.5 * (q + q.T))[0]) if q.size else 0.0
         if w < -rtol * scale:
             return f"not positive semi-definite (smallest eigenvalue {w:.3g})"
+    return None
+
+
+#: below this scale the shift ``rtol * scale`` of the fast 3 x 3 check loses precision
+_FAST_MIN_SCALE = 1e-280
+
+
+def semidefinite_problem3(q: np.ndarray, rtol: float = 1e-9) -> str | None:
+    """:func:`semidefinite_problem` of a (3, 3) matrix, the same answer, with the common case
+    in plain floats (an odometry covariance at 100 Hz: numpy's per-call cost is most of it).
+
+    The shortcut takes only what it can settle for certain: a finite matrix that is symmetric
+    to ``rtol`` of its largest entry and whose Cholesky factorisation of ``q + rtol scale I``
+    in floats has every pivot above ``rtol scale / 2``. A positive semi-definite matrix has
+    pivots of at least ``rtol scale`` there (they bound the smallest eigenvalue from above),
+    so the half margin is far beyond the factorisation's rounding (1e-16 of the scale):
+    LAPACK's factorisation of the same matrix succeeds too, and :func:`semidefinite_problem`
+    returns None. Everything else (non-finite, asymmetric, a pivot below the margin, a tiny
+    scale) goes to :func:`semidefinite_problem` itself."""
+    if q.shape != (3, 3):
+        return semidefinite_problem(q, rtol)
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = q.ravel().tolist()
+    # a NaN or an infinity makes the sum non-finite (so may a huge finite entry): full check
+    if not math.isfinite(a00 + a01 + a02 + a10 + a11 + a12 + a20 + a21 + a22):
+        return semidefinite_problem(q, rtol)
+    scale = max(abs(a00), abs(a01), abs(a02), abs(a10), abs(a11), abs(a12), abs(a20),
+                abs(a21), abs(a22))
+    if scale < _FAST_MIN_SCALE:
+        return semidefinite_problem(q, rtol)
+    tol = rtol * scale
+    if max(abs(a01 - a10), abs(a02 - a20), abs(a12 - a21)) > tol:
+        return "not symmetric"
+    half = 0.5 * tol
+    d0 = a00 + tol
+    if not d0 > half:
+        return semidefinite_problem(q, rtol)
+    l0 = math.sqrt(d0)
+    l10, l20 = a10 / l0, a20 / l0
+    d1 = a11 + tol - l10 * l10
+    if not d1 > half:
+        return semidefinite_problem(q, rtol)
+    l21 = (a21 - l20 * l10) / math.sqrt(d1)
+    d2 = a22 + tol - l20 * l20 - l21 * l21
+    if not d2 > half:
+        return semidefinite_problem(q, rtol)
     return None
 
 
@@ -117,6 +179,31 @@ def whitened_gain(
     (m, m) and ``P H'`` ``pht`` (n, m): ``(L, W1, y)`` with ``s = L L'``, ``W1 = P H' L^-T``
     and ``y = L^-1 nu``, so that the update is ``x += W1 y``, ``P -= W1 W1'`` and the NIS is
     ``y'y``. :class:`CovarianceError` ``not_pd`` if ``s`` is not positive definite."""
+    if not (type(s) is type(pht) is type(nu) is np.ndarray
+            and s.dtype == pht.dtype == nu.dtype == np.float64 and s.ndim == pht.ndim == 2
+            and nu.ndim == 1 and 0 < s.shape[0] == s.shape[1] == pht.shape[1] == nu.shape[0]
+            and np.isfinite(s).all() and np.isfinite(pht).all() and np.isfinite(nu).all()):
+        return _whitened_gain_scipy(s, pht, nu, not_pd)  # scipy's checks and errors
+    # the LAPACK calls scipy.linalg.cholesky and solve_triangular make for these arrays (the
+    # same numbers), without their wrappers' validation, which costs more than the work on a
+    # scan's few pairings: potrf returns a Fortran-ordered factor, so trtrs solves with it as
+    # it is (no transposed system)
+    chol, info = _potrf(s, lower=1, overwrite_a=0, clean=1)
+    if info > 0:
+        raise CovarianceError(not_pd)
+    if info < 0 or not chol.flags.f_contiguous:
+        return _whitened_gain_scipy(s, pht, nu, not_pd)
+    w1t, info_w = _trtrs(chol, pht.T, overwrite_b=False, lower=True, trans=0, unitdiag=False)
+    y, info_y = _trtrs(chol, nu, overwrite_b=False, lower=True, trans=0, unitdiag=False)
+    if info_w or info_y:
+        return _whitened_gain_scipy(s, pht, nu, not_pd)
+    return chol, w1t.T, y
+
+
+def _whitened_gain_scipy(
+    s: np.ndarray, pht: np.ndarray, nu: np.ndarray, not_pd: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`whitened_gain` through scipy.linalg (its input checks and errors)."""
     try:
         chol = scipy.linalg.cholesky(s, lower=True)
     except np.linalg.LinAlgError as exc:
@@ -124,3 +211,31 @@ def whitened_gain(
     w1 = scipy.linalg.solve_triangular(chol, pht.T, lower=True).T
     y = scipy.linalg.solve_triangular(chol, nu, lower=True)
     return chol, w1, y
+
+
+def _plain_system(s: Any, nu: Any) -> bool:
+    """``s`` a finite float64 (m, m) array and ``nu`` a finite float64 (m,), m >= 1: what
+    the direct LAPACK paths take (anything else goes through scipy.linalg's checks)."""
+    return (type(s) is type(nu) is np.ndarray and s.dtype == nu.dtype == np.float64
+            and s.ndim == 2 and nu.ndim == 1 and 0 < s.shape[0] == s.shape[1] == nu.shape[0]
+            and bool(np.isfinite(s).all()) and bool(np.isfinite(nu).all()))
+
+
+def inverse_quadratic_form(s: np.ndarray, nu: np.ndarray) -> float:
+    """``nu' S^-1 nu`` by the Cholesky factorisation of ``s`` (a joint NIS), ``inf`` when
+    ``s`` is not positive definite: the numbers of ``scipy.linalg.cho_factor(s,
+    lower=True)`` and ``cho_solve`` (the same LAPACK calls, potrf then potrs, without their
+    wrappers; scipy's own path, checks and errors for anything but plain finite arrays)."""
+    if _plain_system(s, nu):
+        chol, info = _potrf(s, lower=1, overwrite_a=0, clean=0)
+        if info > 0:
+            return math.inf
+        if info == 0:
+            x, info = _potrs(chol, nu, lower=1, overwrite_b=0)
+            if info == 0:
+                return float(nu @ x)
+    try:
+        factor = scipy.linalg.cho_factor(s, lower=True)
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(nu @ scipy.linalg.cho_solve(factor, nu))

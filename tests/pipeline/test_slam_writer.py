@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.slam_mcap import SlamRunWriter, nis_bounds
 from logs import Recorder, read_messages
@@ -61,3 +63,105 @@ def test_nis_bounds_are_the_slam_modules() -> None:
         for gate in (None, 9.21):
             lo, hi = slam_nis_bounds(dof, gate=gate)
             assert nis_bounds(dof, gate) == (float(lo), float(hi))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 10**9), max_size=12), st.integers(-10**8, 2 * 10**9))
+def test_the_true_pose_at_a_decision_is_associate_by_times_pick(
+        stamps: list[int], t_ns: int) -> None:
+    """SlamStage._true_pose_at (bisection over the truth's stamps) picks the pose that
+    slam.evaluation.trajectory.associate_by_time picks, or none when it finds none."""
+    from hil.pipeline.slam_stage import SlamStage
+    from slam.evaluation.trajectory import DEFAULT_MAX_DIFF_NS, Trajectory, associate_by_time
+
+    ref = np.array(sorted(stamps), dtype=np.int64)
+    poses = np.arange(3 * ref.size, dtype=float).reshape(-1, 3)
+    stage = object.__new__(SlamStage)  # only the truth and its stamp cache are read
+    stage.truth, stage._truth_ns = Trajectory(ref, poses), None
+    got = stage._true_pose_at(t_ns)
+    i_est, i_ref = associate_by_time(np.array([t_ns]), ref, DEFAULT_MAX_DIFF_NS)
+    if i_est.size == 0:
+        assert got is None
+    else:
+        assert got is not None and np.array_equal(got, poses[int(i_ref[0])])
+
+
+_COORD = st.one_of(st.floats(-1e3, 1e3), st.sampled_from([0.0, -0.0, 1e-300]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
+                          st.floats(0.0, 10.0)), max_size=8))
+def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
+        rows: list[tuple[float, float, float, float, float]]) -> None:
+    """add_ellipse_spheres (each sphere filled inside the entity) writes the bytes of
+    ellipse_spheres' messages copied in, zeros and signed zeros included."""
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+
+    from hil.slam_mcap import ESTIMATE_COLOR, add_ellipse_spheres, ellipse_spheres
+
+    xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
+    covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
+                     for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
+    built = SceneEntity(id="estimate", spheres=ellipse_spheres(xy, covs, ESTIMATE_COLOR))
+    filled = SceneEntity(id="estimate")
+    add_ellipse_spheres(filled.spheres, xy, covs, ESTIMATE_COLOR)
+    assert filled.SerializeToString() == built.SerializeToString()
+
+
+def _detections_built_apart(t_ns: int, pixels: list[np.ndarray],
+                            outcome: list[tuple[str, int | None]],
+                            true_ids: list[int] | None) -> bytes:
+    """write_detections' message as it was built (each part apart, then copied in): the
+    reference of the in-place version."""
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+    from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
+    from foxglove_schemas_protobuf.Point2_pb2 import Point2
+    from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+    from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from hil.slam_mcap import DETECTION_COLORS
+
+    ts = Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
+    points, texts = [], []
+    for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
+        colour = DETECTION_COLORS[what]
+        pts = [Point2(x=float(u), y=float(v)) for u, v in np.asarray(px).reshape(-1, 2)]
+        meta = [KeyValuePair(key="observation", value=str(i)),
+                KeyValuePair(key="decision", value=what),
+                KeyValuePair(key="landmark_id", value="" if lid is None else str(lid))]
+        label = {"paired": f"L{lid}", "new": f"new L{lid}", "discarded": "discarded",
+                 "left out": "moving"}[what]
+        if true_ids is not None:
+            meta.append(KeyValuePair(key="true_id", value=str(true_ids[i])))
+            label += f" (true {true_ids[i]})"
+        points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
+                                       points=pts, outline_color=colour, thickness=3.0,
+                                       metadata=meta))
+        if pts:
+            texts.append(TextAnnotation(timestamp=ts, position=pts[0], text=label,
+                                        font_size=14.0, text_color=colour))
+    return ImageAnnotations(points=points, texts=texts).SerializeToString()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.sampled_from(["paired", "new", "discarded",
+                                                               "left out"]),
+                          st.one_of(st.none(), st.integers(0, 99)), st.integers(-1, 99)),
+                max_size=6),
+       st.booleans(), st.booleans(), st.integers(0, 2 * 10**9), st.integers(0, 2**32 - 1))
+def test_detections_filled_in_place_are_the_message_built_apart(
+        rows: list[tuple[int, str, int | None, int]], with_ids: bool, float32: bool,
+        t_ns: int, seed: int) -> None:
+    from hil.slam_mcap import detection_annotations
+
+    rng = np.random.default_rng(seed)
+    pixels = [rng.uniform(-1.0, 640.0, (k, 2)).round(int(rng.integers(0, 3)))
+              .astype(np.float32 if float32 else float) for k, *_ in rows]
+    if pixels and pixels[0].size:
+        pixels[0][0] = 0.0  # a corner at the origin: its point is still written
+    outcome = [(what, lid) for _, what, lid, _ in rows]
+    ids = [t for *_, t in rows] if with_ids else None
+    got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
+    assert got == _detections_built_apart(t_ns, pixels, outcome, ids)

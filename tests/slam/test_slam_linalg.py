@@ -9,6 +9,8 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from slam.association import Scan
 from slam.association.prediction import joint_innovation, joint_nis, predict_landmarks
@@ -21,6 +23,7 @@ from slam.linalg import (
     marginal_innovation_covariances,
     pair_indices,
     semidefinite_problem,
+    semidefinite_problem3,
     stacked_jacobian,
     symmetrise,
 )
@@ -237,3 +240,148 @@ def test_semidefinite_problem_agrees_with_the_eigenvalues() -> None:
         assert (got or "").split(" (")[0] == (want or ""), q
         kinds[want] += 1
     assert min(kinds.values()) >= 1  # every outcome was exercised
+
+
+_FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+
+
+@st.composite
+def _covariance_like_3x3(draw: st.DrawFn) -> np.ndarray:
+    """3 x 3 matrices around the boundaries the check decides: low-rank PSD (an odometry
+    covariance has rank 2), slightly indefinite, slightly asymmetric, zeros, NaN and inf."""
+    v = np.array(draw(st.lists(_FINITE, min_size=9, max_size=9))).reshape(3, 3)
+    kind = draw(st.sampled_from(["rank", "shift", "asym", "raw", "special", "tiny"]))
+    if kind == "rank":
+        r = draw(st.integers(0, 3))
+        q = v[:, :r] @ v[:, :r].T
+    elif kind == "shift":
+        q = v @ v.T - draw(st.floats(-1e-6, 1e-6)) * max(1.0, float(np.abs(v).max())) ** 2 \
+            * np.eye(3)
+    elif kind == "asym":
+        q = v @ v.T
+        i, j = draw(st.sampled_from([(0, 1), (0, 2), (1, 2), (1, 0), (2, 0), (2, 1)]))
+        q[i, j] += draw(st.floats(-1e-6, 1e-6)) * max(1.0, float(np.abs(q).max()))
+    elif kind == "special":
+        q = v @ v.T
+        i, j = draw(st.integers(0, 2)), draw(st.integers(0, 2))
+        q[i, j] = draw(st.sampled_from([math.nan, math.inf, -math.inf, 0.0, 1e308]))
+    elif kind == "tiny":
+        q = v @ v.T * 1e-300
+    else:
+        q = v
+    return np.asarray(q, dtype=float)
+
+
+@settings(max_examples=600, deadline=None)
+@given(_covariance_like_3x3())
+def test_semidefinite_problem3_equals_the_general_check(q: np.ndarray) -> None:
+    assert semidefinite_problem3(q) == semidefinite_problem(q)
+    assert semidefinite_problem3(q, 1e-6) == semidefinite_problem(q, 1e-6)
+
+
+def test_semidefinite_problem3_decides_the_odometry_cases_itself(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The common case never reaches numpy; the others reach the general check."""
+    import slam.linalg as linalg
+
+    calls: list[np.ndarray] = []
+    general = linalg.semidefinite_problem
+    monkeypatch.setattr(linalg, "semidefinite_problem",
+                        lambda q, rtol=1e-9: calls.append(q) or general(q, rtol))
+    v = np.array([[1e-2, 0.0], [0.0, 1e-2], [3e-3, 1e-3]])  # rank 2, as odometry's
+    assert linalg.semidefinite_problem3(v @ v.T) is None
+    assert linalg.semidefinite_problem3(np.diag([1e-4, 2e-4, 1e-5])) is None
+    assert linalg.semidefinite_problem3(np.array([[1.0, 0.5, 0], [0.4, 1, 0], [0, 0, 1]])) == (
+        "not symmetric")
+    assert calls == []
+    assert linalg.semidefinite_problem3(np.diag([1.0, -1e-3, 1.0])).startswith(
+        "not positive semi-definite")
+    assert linalg.semidefinite_problem3(np.diag([1.0, math.nan, 1.0])) == "not finite"
+    assert linalg.semidefinite_problem3(np.zeros((3, 3))) is None
+    assert linalg.semidefinite_problem3(np.eye(2)) is None
+    assert len(calls) == 4
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 8), st.integers(0, 40), st.integers(0, 2**32 - 1),
+       st.sampled_from(["pd", "singular", "nan", "fortran", "list"]))
+def test_whitened_gain_is_scipys_bit_for_bit(k: int, n: int, seed: int, kind: str) -> None:
+    """The direct LAPACK path gives the bytes scipy.linalg gives (the same calls), and the
+    same errors: CovarianceError for a non positive definite S, scipy's for the rest."""
+    from slam.linalg import _whitened_gain_scipy, whitened_gain
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(k, k))
+    s: object = a @ a.T + (0.0 if kind == "singular" and k > 1 else 0.1) * np.eye(k)
+    if kind == "singular" and k > 1:
+        s = a[:, :1] @ a[:, :1].T  # rank 1
+    pht: object = rng.normal(size=(n, k))
+    nu = rng.normal(size=k)
+    if kind == "nan":
+        nu[0] = math.nan
+    if kind == "fortran":
+        s = np.asfortranarray(s)
+    if kind == "list":
+        pht = np.asarray(pht).tolist()
+    try:
+        want = _whitened_gain_scipy(s, pht, nu, "not pd")  # type: ignore[arg-type]
+    except Exception as exc:
+        with pytest.raises(type(exc)):
+            whitened_gain(s, pht, nu, "not pd")  # type: ignore[arg-type]
+        return
+    got = whitened_gain(s, pht, nu, "not pd")  # type: ignore[arg-type]
+    for x, y in zip(got, want, strict=True):
+        assert x.shape == y.shape and x.strides == y.strides and x.tobytes() == y.tobytes()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 10), st.integers(0, 2**32 - 1),
+       st.sampled_from(["pd", "singular", "indefinite", "nan", "list"]))
+def test_inverse_quadratic_form_is_scipys_cho_solve_bit_for_bit(
+        k: int, seed: int, kind: str) -> None:
+    from slam.linalg import inverse_quadratic_form
+
+    def reference(s: object, nu: object) -> float:
+        try:
+            factor = scipy.linalg.cho_factor(s, lower=True)
+        except np.linalg.LinAlgError:
+            return math.inf
+        return float(np.asarray(nu) @ scipy.linalg.cho_solve(factor, nu))
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(k, k))
+    s: object = {"pd": a @ a.T + 0.1 * np.eye(k), "singular": a[:, :1] @ a[:, :1].T,
+                 "indefinite": 0.5 * (a + a.T), "nan": a @ a.T, "list": a @ a.T}[kind]
+    nu: object = rng.normal(size=k)
+    if kind == "nan":
+        np.asarray(s)[0, 0] = math.nan
+    if kind == "list":
+        s = np.asarray(s).tolist()
+    try:
+        want = reference(s, nu)
+    except Exception as exc:
+        with pytest.raises(type(exc)):
+            inverse_quadratic_form(s, nu)  # type: ignore[arg-type]
+        return
+    got = inverse_quadratic_form(s, nu)  # type: ignore[arg-type]
+    assert got == want or (math.isnan(got) and math.isnan(want))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 12), st.lists(st.integers(0, 11), max_size=8),
+       st.lists(st.integers(0, 11), max_size=8), st.sampled_from(["array", "list", "mask"]))
+def test_submatrix_is_np_ix_s_gather(n: int, rows: list[int], cols: list[int],
+                                     kind: str) -> None:
+    from slam.linalg import submatrix
+
+    a = np.arange(float(n * n)).reshape(n, n)
+    r, c = [i % n for i in rows], [j % n for j in cols]
+    args: tuple[object, object] = (np.array(r, dtype=np.intp), np.array(c, dtype=np.intp))
+    if kind == "list":
+        args = (r, c)
+    elif kind == "mask":
+        args = (np.isin(np.arange(n), r), np.isin(np.arange(n), c))
+    want = a[np.ix_(*args)]
+    got = submatrix(a, *args)
+    assert got.shape == want.shape and got.dtype == want.dtype
+    assert got.tobytes() == want.tobytes() and got.strides == want.strides
