@@ -1110,7 +1110,9 @@ class PtzDriver(ReopeningDriver[PtzPosition, Any]):
         """Drive and wait for the camera to take it (VISCA completion). With ``duration_s``:
         then wait that long from when the drive went out (it may have waited behind a position
         inquiry), on the injected clock, sleeping with the ``sleep`` given to the driver, and
-        stop; the stop is sent in ``finally``, whatever happened."""
+        stop; the stop is sent in ``finally``, whatever happened. A stop that cannot go out
+        (the link is down) after a drive that went well raises its ``TransportError``: the
+        head may still be moving."""
         if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
             raise ConfigError(f"PTZ drive: duration_s must be >= 0, got {duration_s}")
         pending = self.drive_nowait(pan_rad_s, tilt_rad_s, zoom_rate, timeout_s=timeout_s)
@@ -1131,6 +1133,9 @@ class PtzDriver(ReopeningDriver[PtzPosition, Any]):
                 stop = self._submit("stop", self._stop_commands(), motion=False, internal=True)
             except (TransportError, LifecycleError) as exc:
                 LOG.warning("%s: cannot stop after the timed drive: %s", self.label, exc)
+                if not failed:  # the head may still be moving: not a success
+                    raise TransportError(f"timed drive: the stop could not be sent, the head "
+                                         f"may still be moving ({exc})") from exc
             if stop is not None and not failed:
                 stop.wait()  # (after a failure the stop is on its way; do not block on it)
 

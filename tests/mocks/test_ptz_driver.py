@@ -321,6 +321,24 @@ def test_timed_drive_interrupted_still_stops(lockstep: Any) -> None:
     assert rig.tap.sent().endswith(PanTiltDrive.stop().encode() + ZoomDrive(0).encode())
 
 
+def test_timed_drive_whose_stop_cannot_go_out_raises(lockstep: Any) -> None:
+    """The head is unplugged during a timed drive: the stop cannot be sent, so the drive must
+    not report success (the head may still be moving); the caller gets the TransportError."""
+    rig = lockstep("visca")
+
+    def unplugged_midway(seconds: float) -> None:
+        if rig.driver.health().completed and rig.sim.plugged:  # the drive went out
+            rig.unplug()
+        rig.sleep(seconds)
+
+    rig.driver._sleep = unplugged_midway
+    with pytest.raises(TransportError, match="stop could not be sent.*link is down"):
+        rig.driver.drive(20 * DEG, 0.0, duration_s=0.5)
+    rig.driver._sleep = rig.sleep
+    h = rig.driver.health()
+    assert (h.link_failures, h.port_open) == (1, False)
+
+
 # ------------------------------------------------------------------ stop on shutdown
 @pytest.mark.parametrize("protocol", PROTOCOLS)
 def test_stop_on_shutdown(lockstep: Any, protocol: str) -> None:
