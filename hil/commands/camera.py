@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from hil.config import ConfigFileError
+from hil.outputs import atomic_output, check_live_output, part_path
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -59,12 +59,11 @@ def _check(args: argparse.Namespace) -> Any:
     out = Path(args.output)
     if out.suffix.lower() != ".mcap":
         raise ConfigFileError(f"{out}: output must be a .mcap file")
-    if out.exists() and not args.force:
-        raise ConfigFileError(f"{out} exists (use --force to replace it)")
     if not out.parent.is_dir():
         raise ConfigFileError(f"{out.parent}: no such directory")
     if args.source.startswith("replay:") and Path(args.source[7:]).resolve() == out.resolve():
         raise ConfigFileError("the output cannot be the log being replayed")
+    check_live_output(out, force=args.force, inputs=_inputs(args.source))
     table: dict[str, Any] = {"source": args.source, "quality": args.quality, "rate": args.rate}
     for key in ("width", "height", "fps"):
         if getattr(args, key) is not None:
@@ -81,9 +80,16 @@ def _check(args: argparse.Namespace) -> Any:
     return CameraSpec(table, "camera grab")
 
 
+def _inputs(source: str) -> list[str]:
+    """The files a source reads (a replayed log, a video file): never an output."""
+    path = source[len("replay:"):] if source.startswith("replay:") else source
+    return [path] if Path(path).is_file() else []
+
+
 def run_grab(args: argparse.Namespace) -> int:
     spec = _check(args)
     from drivers.camera.driver import CameraDriver
+    from drivers.camera.source import FrameSourceError
     from hil.devices.camera import CameraPublisher
     from hil_base.clock import SystemClock
     from logs import Recorder
@@ -91,44 +97,52 @@ def run_grab(args: argparse.Namespace) -> int:
     clock = SystemClock()
     out = Path(args.output)
     written = {"frames": 0}
-    interrupted = False
     source = spec.open(clock)  # a missing device: one line, exit 2
     start = time.monotonic()
-    with Recorder(out, overwrite=True) as recorder:
-        def publish(topic: str, message: Any, *, log_time_ns: int,
-                    publish_time_ns: int | None = None) -> bool:
-            recorder.write(topic, message, log_time_ns=log_time_ns,
-                           publish_time_ns=publish_time_ns)
-            if topic == "/camera/image":
-                written["frames"] += 1
-            return True
+    inputs = _inputs(args.source)
+    # written to OUT.part (a live log: what a SIGKILL leaves is recoverable), renamed at the
+    # end; a grab without a frame leaves no file (and an old OUT as it was)
+    with atomic_output(out, force=args.force, inputs=inputs, tmp=part_path(out)) as part:
+        with Recorder(part, overwrite=True) as recorder:
+            def publish(topic: str, message: Any, *, log_time_ns: int,
+                        publish_time_ns: int | None = None) -> bool:
+                recorder.write(topic, message, log_time_ns=log_time_ns,
+                               publish_time_ns=publish_time_ns)
+                if topic == "/camera/image":
+                    written["frames"] += 1
+                return True
 
-        sink = CameraPublisher(publish, spec.quality)
-        driver = CameraDriver(source, clock, on_event=sink.frame,
-                              on_calibration=sink.calibration, label=spec.describe())
-        with driver:
-            try:
-                while True:
-                    if args.frames is not None and written["frames"] >= args.frames:
-                        break
-                    if args.duration is not None and time.monotonic() - start >= args.duration:
-                        break
-                    h = driver.health()
-                    if h.ended:
-                        break
-                    if not h.source_open and h.reopen_failures:  # gone and not coming back
-                        break
-                    driver.poll(0.2)
-            except KeyboardInterrupt:
-                interrupted = True
-            health = driver.health()
+            sink = CameraPublisher(publish, spec.quality)
+            driver = CameraDriver(source, clock, on_event=sink.frame,
+                                  on_calibration=sink.calibration, label=spec.describe())
+            with driver:
+                interrupted = _grab(driver, args, written, start)
+                health = driver.health()
+        if written["frames"] == 0:
+            raise FrameSourceError("no frame came from the source")
     elapsed = max(time.monotonic() - start, 1e-9)
     n = written["frames"]
     print(f"hil camera grab: wrote {out} ({n} frames, {health.calibrations} calibrations; "
           f"{health.stale} stale skipped, {health.dropped} dropped by the source, "
           f"{health.decode_failures} undecodable; {n / elapsed:.1f} frames/s)"
           + (" - stopped by Ctrl-C, log complete" if interrupted else ""))
-    if n == 0:
-        print("hil camera grab: no frame came from the source", file=sys.stderr)
-        return 2
     return 0
+
+
+def _grab(driver: Any, args: argparse.Namespace, written: dict[str, int], start: float) -> bool:
+    """Poll ``driver`` until --frames, --duration, the end of the source or its loss; True when
+    Ctrl-C (or SIGTERM/SIGHUP) stopped it."""
+    try:
+        while True:
+            if args.frames is not None and written["frames"] >= args.frames:
+                return False
+            if args.duration is not None and time.monotonic() - start >= args.duration:
+                return False
+            h = driver.health()
+            if h.ended:
+                return False
+            if not h.source_open and h.reopen_failures:  # gone and not coming back
+                return False
+            driver.poll(0.2)
+    except KeyboardInterrupt:
+        return True

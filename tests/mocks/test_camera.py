@@ -355,6 +355,34 @@ def test_hil_camera_grab_from_a_video_file_and_errors(
     assert sum(1 for _ in read_messages([out], topics=["/camera/image"])) == 5
 
 
+def test_hil_camera_grab_never_writes_over_its_input_or_an_old_output(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A hard link to the replayed log as the output, with --force: refused, the log intact
+    (it was truncated, then the replay died of SIGBUS). A grab that gets no frame leaves the
+    old output as it was; the log is written to OUT.part until the grab ends."""
+    src = tmp_path / "src.mcap"
+    assert main(["camera", "grab", "--source", "pattern:64x48@0", "--frames", "3", "-o",
+                 str(src)]) == 0
+    assert not (tmp_path / "src.mcap.part").exists()
+    before = src.read_bytes()
+    link = tmp_path / "link.mcap"
+    link.hardlink_to(src)
+    capsys.readouterr()
+    assert main(["camera", "grab", "--source", f"replay:{src}", "-o", str(link),
+                 "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "is the input file" in err and err.count("\n") == 1, err
+    assert src.read_bytes() == before
+    empty = tmp_path / "empty.mcap"
+    with Recorder(empty, mode="offline"):
+        pass
+    assert main(["camera", "grab", "--source", f"replay:{empty}", "-o", str(src),
+                 "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "no frame came from the source" in err
+    assert src.read_bytes() == before and not (tmp_path / "src.mcap.part").exists()
+
+
 def test_frame_needs_pixels_or_bytes() -> None:
     with pytest.raises(ValueError):
         Frame(0)
