@@ -80,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
     with atomic_output(out, force=args.force, inputs=inputs) as tmp:
         replay = perceive_to_mcap(log, tmp, overrides=overrides,
                                   blobs=False if args.no_blobs else None)
+        if not replay.counts:  # the topics are there, but not one message could be read
+            raise _nothing_read(log)
     c = replay.counts
     t = replay.times_s
     dur = replay.duration_s
@@ -94,8 +96,25 @@ def run(args: argparse.Namespace) -> int:
         f"{k} {t.get(k, 0.0):.2f} s" for k in stages))
     faults = replay.fault_counts()
     print(f"hil perceive: faults {json.dumps(faults)}")
-    if replay.faults.get("log", {}).get("status") not in (None, "complete"):
-        print(f"hil perceive: the log is {replay.faults['log']['status']}: "
-              f"{replay.faults['log']['reason']}", file=sys.stderr)
+    log_state = replay.faults.get("log", {})
+    if log_state.get("status") not in (None, "complete"):
+        why = log_state.get("reason") or f"{log_state.get('dropped', 0)} record(s) dropped"
+        print(f"hil perceive: the log is {log_state['status']}: {why}", file=sys.stderr)
     print(f"hil perceive: wrote {out}")
     return 0
+
+
+def _nothing_read(log: Path) -> Exception:
+    """The error for a log whose channels name the topics to decode while none of their
+    messages can be read (every chunk dropped, or channels without messages)."""
+    from hil.pipeline.stages import PipelineError
+    from logs import read_messages
+
+    with read_messages([log]) as stream:
+        for _ in stream:
+            pass
+        reports = stream.reports
+    if not reports or reports[0].status == "complete":
+        return PipelineError(f"{log}: nothing to decode (its channels hold no message)")
+    return PipelineError(f"nothing to decode, no message could be read: "
+                         f"{reports[0].describe(hint=False)}")

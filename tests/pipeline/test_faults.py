@@ -121,3 +121,48 @@ def test_a_truncated_log(tmp_path: Path, faulty: FieldRun,
     captured = capsys.readouterr()
     assert '"log_truncated": 1' in captured.out and "the log is truncated" in captured.err
     assert cut.read_bytes() == data[: len(data) * 3 // 5]  # the input is never modified
+
+
+def _flip_chunks(data: bytes, which: slice) -> bytes:
+    """``data`` with one byte flipped in the middle of each chunk ``which`` selects (its
+    compressed records: the chunk fails to decompress or its CRC and is dropped)."""
+    import io
+
+    from mcap.reader import make_reader
+
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None
+    out = bytearray(data)
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    for c in chunks[which]:
+        out[c.chunk_start_offset + c.chunk_length // 2] ^= 0x55
+    return bytes(out)
+
+
+def test_a_log_whose_every_chunk_is_damaged_is_refused_in_one_line(
+        tmp_path: Path, faulty: FieldRun, capsys: pytest.CaptureFixture[str]) -> None:
+    """Every chunk dropped: no message to decode. Before, perceive wrote an empty output and
+    exited 0 with no word on the log's state."""
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_flip_chunks(faulty.path.read_bytes(), slice(None)))
+    before = bad.read_bytes()
+    out = tmp_path / "out.mcap"
+    assert main(["perceive", str(bad), "-o", str(out)]) == 2
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines()
+           if not ln.startswith("WARNING")]
+    assert len(err) == 1 and err[0].startswith("hil: error: ")
+    assert "no message could be read" in err[0]
+    assert "damaged" in err[0] and "record(s) dropped" in err[0]
+    assert not out.exists() and bad.read_bytes() == before
+
+
+def test_a_damaged_log_names_what_was_dropped(
+        tmp_path: Path, faulty: FieldRun, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_flip_chunks(faulty.path.read_bytes(), slice(1, 2)))
+    out = tmp_path / "out.mcap"
+    assert main(["perceive", str(bad), "-o", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert '"log_truncated": 1' in captured.out
+    line = [ln for ln in captured.err.splitlines() if ln.startswith("hil perceive: the log")]
+    assert line == [line[0]] and "damaged" in line[0] and "1 record(s) dropped" in line[0]
