@@ -230,14 +230,15 @@ def decode_frames(
     messages: Iterable[can.Message], db: Any, only_ids: set[int] | None, report: DecodeReport
 ) -> Iterator[DecodedFrame]:
     """Decode each frame with the DBC; count every frame that cannot be in ``report``."""
-    known = {m.frame_id: m for m in db.messages}
+    # a standard and an extended frame with the same number are different messages
+    known = {(m.frame_id, bool(m.is_extended_frame)): m for m in db.messages}
     for msg in messages:
         report.frames += 1
         if msg.is_error_frame or msg.is_remote_frame:
             report.unknown_id[msg.arbitration_id] += 1
             report.reasons["error or remote frame"] += 1
             continue
-        spec = known.get(msg.arbitration_id)
+        spec = known.get((msg.arbitration_id, bool(msg.is_extended_id)))
         if spec is None:
             report.unknown_id[msg.arbitration_id] += 1
             report.reasons["id not in DBC"] += 1
@@ -263,13 +264,24 @@ def decode_frames(
         )
 
 
-def undecodable_lines(report: DecodeReport) -> list[str]:
-    """``0x1D0: 1032 frames undecodable (reason)``, one line per id and reason."""
+def undecodable_lines(report: DecodeReport, *, max_reasons: int = 3) -> list[str]:
+    """``0x1D0: 1032 frames undecodable (reason)``, one line per id and reason, the
+    ``max_reasons`` commonest per id; the rest of that id in one line (cantools puts values in
+    its reasons, e.g. every multiplexer id it did not expect, so they can be hundreds)."""
     out = []
+
+    def frames(n: int) -> str:
+        return f"{n} frame{'s' if n != 1 else ''}"
+
     for frame_id in sorted(report.undecodable_reasons):
-        for reason, n in sorted(report.undecodable_reasons[frame_id].items(),
-                                key=lambda kv: (-kv[1], kv[0])):
-            out.append(f"0x{frame_id:X}: {n} frame{'s' if n != 1 else ''} undecodable ({reason})")
+        ranked = sorted(report.undecodable_reasons[frame_id].items(),
+                        key=lambda kv: (-kv[1], kv[0]))
+        for reason, n in ranked[:max_reasons]:
+            out.append(f"0x{frame_id:X}: {frames(n)} undecodable ({reason})")
+        rest = ranked[max_reasons:]
+        if rest:
+            out.append(f"0x{frame_id:X}: {frames(sum(n for _, n in rest))} more undecodable "
+                       f"for {len(rest)} other reason{'s' if len(rest) != 1 else ''}")
     return out
 
 

@@ -89,3 +89,51 @@ def test_bad_input_is_one_line_exit_2(argv: list[str], needle: str, third_party_
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hil: error:") and needle in err[0], err
+
+
+MUX_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: ECU
+
+BO_ 464 WHEELS: 8 ECU
+ SG_ MUX M : 0|8@1+ (1,0) [0|255] "" ECU
+ SG_ LEFT_A m0 : 15|16@0+ (0.01,0) [0|655.35] "km/h" ECU
+ SG_ LEFT_B m1 : 8|16@1- (0.01,0) [-327|327] "km/h" ECU
+
+BO_ 2566853172 EXTMSG: 8 ECU
+ SG_ BIG : 7|32@0+ (1,0) [0|4294967295] "" ECU
+"""
+
+
+def test_decode_summary_of_many_reasons_and_standard_vs_extended_ids(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A multiplexed message whose multiplexer takes 50 values the DBC does not list: cantools
+    gives 50 different reasons; the summary keeps 3 lines and one for the rest (it printed 50).
+    A frame is that of a DBC message only when standard/extended agree too (an extended 0x1D0
+    was decoded as the standard WHEELS)."""
+    dbc = tmp_path / "mux.dbc"
+    dbc.write_text(MUX_DBC)
+    lines = ["(1.000000) can0 1D0#0010270000000000",  # MUX 0: LEFT_A big-endian 0x1027
+             "(1.001000) can0 1D0#0110270000000000",  # MUX 1: LEFT_B little-endian 0x2710
+             "(1.002000) can0 000001D0#0010270000000000",  # extended 0x1D0: not WHEELS
+             "(1.003000) can0 18FF1234#0000000500000000",  # extended EXTMSG, BIG = 5
+             "(1.004000) can0 234#0000000500000000"]  # standard 0x234: not EXTMSG
+    lines += [f"(2.{i:06d}) can0 1D0#{i + 2:02X}00000000000000" for i in range(50)]
+    log = tmp_path / "mux.log"
+    log.write_text("\n".join(lines) + "\n")
+    assert main(["can", "decode", str(log), "--dbc", str(dbc), "--json"]) == 0
+    cap = capsys.readouterr()
+    rows = [json.loads(line) for line in cap.out.splitlines()]
+    assert [(r["name"], r["signals"]) for r in rows] == [
+        ("WHEELS", {"MUX": 0, "LEFT_A": 41.35}), ("WHEELS", {"MUX": 1, "LEFT_B": 100.0}),
+        ("EXTMSG", {"BIG": 5})]
+    err = cap.err.strip().splitlines()
+    assert "55 frames, 3 decoded, 0 filtered out, 2 not in the DBC (2 ids), 50 undecodable" \
+        in err[0]
+    assert len(err) == 5, err
+    assert err[1].startswith("hil can decode: 0x1D0: 1 frame undecodable (DecodeError: ")
+    assert err[4] == "hil can decode: 0x1D0: 47 frames more undecodable for 47 other reasons"
