@@ -160,11 +160,19 @@ def replay_plan(log: Path) -> tuple[dict[str, int], bool]:
 def _decoded_records(log: Path, topics: Sequence[str]) -> Iterator[Any]:
     """A decoded log's records as :class:`Decoded` (a record that does not decode: its bytes)."""
     from hil.pipeline.stages import Decoded
+    from hil.stream import LANDMARKS_TOPIC, ODOMETRY_TOPIC, StreamTopicsError
     from logs import RawFallback, read_messages
+    from logs.topics import TOPICS
 
     fallback = RawFallback()
+    # the SLAM's inputs must carry their schema (another tool's log may use the same names)
+    expected = {t: TOPICS[t].schema_name for t in (ODOMETRY_TOPIC, LANDMARKS_TOPIC)}
     with read_messages(log, topics=topics) as stream:
         for rec in stream:
+            want = expected.get(rec.topic)
+            if want is not None and rec.schema_name != want:
+                have = rec.schema_name or "no schema"
+                raise StreamTopicsError(f"{log}: {rec.topic} carries {have}, not {want}")
             yield Decoded(rec.topic, rec.decode(fallback=fallback), rec.log_time_ns,
                           rec.publish_time_ns)
 

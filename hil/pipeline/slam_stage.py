@@ -229,7 +229,9 @@ class SlamStage:
                 odometry_step(d.message, d.log_time_ns, self.counts) if topic == ODOMETRY_TOPIC
                 else observation_set(d.message, d.log_time_ns, self.counts)
             )
-        except (SlamError, ValueError) as exc:  # a value the step's own checks refuse
+        except (SlamError, ValueError, AttributeError, TypeError) as exc:
+            # a value the step's own checks refuse, or a message of another type (another
+            # tool's log with the same topic name): counted, never a crash of the loop
             self.counts.dropped[f"{topic}: {type(exc).__name__}"] += 1
             s = None
         self._add("convert", t0)

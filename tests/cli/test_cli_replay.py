@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -320,3 +321,58 @@ def test_odometry_steps_made_without_a_second_check_are_what_the_constructor_mak
     bad = WheelOdometry(T0_NS, covariance=(1.0, 0, 0, 0, -1.0, 0, 0, 0, 1.0))
     assert odometry_step(bad, T0_NS, counts) is None
     assert counts.dropped["odometry: covariance not positive semi-definite"] == 1
+
+
+def _with_foreign_channel(src: Path, dst: Path, topic: str, *, keep: list[str]) -> int:
+    """``src``'s ``keep`` topics plus ``topic`` in JSON (another tool's message under one of
+    our names), one message beside each kept one; returns how many foreign ones."""
+    from mcap.writer import Writer
+
+    n = 0
+    with src.open("rb") as fin, dst.open("wb") as fout:
+        w = Writer(fout)
+        w.start()
+        foreign = w.register_channel(topic, "json", w.register_schema("Blob", "jsonschema",
+                                                                      b"{}"))
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in make_reader(fin).iter_messages(topics=keep):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding,
+                                                       schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schemas[schema.id] if schema is not None else 0)
+            w.add_message(channels[channel.id], log_time=msg.log_time,
+                          publish_time=msg.publish_time, data=msg.data, sequence=msg.sequence)
+            w.add_message(foreign, log_time=msg.log_time, publish_time=msg.publish_time,
+                          data=b'{"range": 1}', sequence=n)
+            n += 1
+        w.finish()
+    return n
+
+
+def test_slam_inputs_of_another_schema_are_refused_or_counted(
+        tmp_path: Path, sim_can_log: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    """/perception/landmarks in JSON (another tool's log): decoded input, one line, exit 2,
+    no output; beside raw /can/rx (the stages' path), each one counted as left out. Both were
+    an internal error (AttributeError), exit 1."""
+    can_mcap = tmp_path / "can.mcap"
+    assert main(["can", "convert", str(sim_can_log.path), str(can_mcap)]) == 0
+    decoded = tmp_path / "decoded.mcap"
+    assert main(["perceive", str(can_mcap), "-o", str(decoded)]) == 0
+    bad = tmp_path / "bad.mcap"
+    _with_foreign_channel(decoded, bad, "/perception/landmarks", keep=["/odometry/wheels"])
+    capsys.readouterr()
+    out = tmp_path / "out.mcap"
+    assert main(["replay", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"hil: error: {bad}: /perception/landmarks carries Blob, not "
+                   "hil.LandmarkObservations"]
+    assert not out.exists()
+    raw = tmp_path / "raw.mcap"
+    n = _with_foreign_channel(can_mcap, raw, "/perception/landmarks", keep=["/can/rx"])
+    assert main(["replay", str(raw), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"left out {{'/perception/landmarks: AttributeError': {n}}}" in err
