@@ -214,7 +214,7 @@ def _read_text(path: Path) -> str:
     if not raw.strip():
         raise DatasetFileError(f"{path}: empty file")
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8-sig")  # a byte-order mark (Windows editors) is no data
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
         raise DatasetLineError(path, line, "not UTF-8 text") from None

@@ -305,6 +305,18 @@ def test_not_utf8_names_the_line(syn_dir: Path) -> None:
         m.read_mrclam(syn_dir, 1)
 
 
+def test_windows_text_bom_and_crlf_read_as_the_original(syn_dir: Path, tmp_path: Path) -> None:
+    """Files saved by a Windows editor: a UTF-8 byte-order mark before the header's '#' and
+    CRLF line ends. The same import as the original (the BOM made line 1 a bad data line)."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    assert main(["import", "mrclam", str(syn_dir), "--robot", "1", "-o", str(a)]) == 0
+    for path in syn_dir.iterdir():
+        path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes().replace(b"\n", b"\r\n"))
+    assert main(["import", "mrclam", str(syn_dir), "--robot", "1", "-o", str(b)]) == 0
+    assert [(r.topic, r.log_time_ns, r.data) for r in read_messages([a])] == \
+        [(r.topic, r.log_time_ns, r.data) for r in read_messages([b])]
+
+
 @pytest.mark.parametrize("name", [ODO, MEAS, GT, "Landmark_Groundtruth.dat", "Barcodes.dat"])
 def test_missing_file(name: str, syn_dir: Path, tmp_path: Path,
                       capsys: pytest.CaptureFixture[str]) -> None:
