@@ -20,6 +20,7 @@ signals that do not fit their message, are refused with cantools' reason).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import math
 import os
@@ -299,6 +300,9 @@ def format_line(frame: DecodedFrame) -> str:
 class ConvertReport:
     frames_in: int
     frames_out: int
+    #: frames the output format's writer refused, by its warning (python-can's TRC writer
+    #: holds no CAN FD, error or remote frame: it warns and writes nothing)
+    not_written: Counter[str] = field(default_factory=Counter)
 
 
 def check_output_format(path: str | os.PathLike[str]) -> None:
@@ -326,7 +330,8 @@ def convert_log(src: str | os.PathLike[str], dst: str | os.PathLike[str],
     s, d = Path(src), Path(dst)
     if _same_file(s, d):
         raise CanLogFormatError(f"{d}: output is the input file {s}; refusing to overwrite it")
-    frames = read_log(s, stats)
+    st = stats if stats is not None else ReadStats()
+    frames = read_log(s, st)
     first = next(frames)  # input errors, or EmptyCanLogError, before creating the output
     try:
         if d.suffix.lower() == ".mcap":  # a file conversion is offline: same input, same bytes
@@ -337,18 +342,27 @@ def convert_log(src: str | os.PathLike[str], dst: str | os.PathLike[str],
             writer = can.Logger(d)
     except ValueError as exc:
         raise CanLogFormatError(f"{d}: unknown CAN log format {_suffix(d)!r}") from exc
-    n = 0
+    n = written = 0
+    refused: Counter[str] = Counter()
+    warned: list[str] = []
     try:
-        with writer:
-            writer.on_message_received(first)
-            n = 1
-            for msg in frames:
-                writer.on_message_received(msg)
+        # the writer's warnings are its own (not lines the reader skipped): a frame it warns
+        # about is one it did not write
+        with writer, _can_warnings(warned):
+            for msg in itertools.chain([first], frames):
                 n += 1
+                skipped = len(st.skipped)
+                writer.on_message_received(msg)
+                if warned:
+                    refused[warned[0]] += 1
+                    warned.clear()
+                    del st.skipped[skipped:]  # the reader's collector heard it too
+                else:
+                    written += 1
     except BaseException:
         d.unlink(missing_ok=True)  # no half-converted output that looks complete
         raise
-    return ConvertReport(frames_in=n, frames_out=n)
+    return ConvertReport(frames_in=n, frames_out=written, not_written=refused)
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -101,4 +101,8 @@ def run_convert(args: argparse.Namespace) -> int:
         return 0
     print(f"hil can convert: {args.input} -> {args.output}: {report.frames_in} frames read, "
           f"{report.frames_out} written" + _skipped_note(stats.skipped))
+    if report.not_written:
+        why = ", ".join(f"{n} ({reason})" for reason, n in report.not_written.most_common())
+        print(f"hil can convert: warning: {sum(report.not_written.values())} frames not "
+              f"written, the output format cannot hold them: {why}", file=sys.stderr)
     return 0

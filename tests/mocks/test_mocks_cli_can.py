@@ -137,3 +137,30 @@ def test_decode_summary_of_many_reasons_and_standard_vs_extended_ids(
     assert len(err) == 5, err
     assert err[1].startswith("hil can decode: 0x1D0: 1 frame undecodable (DecodeError: ")
     assert err[4] == "hil can decode: 0x1D0: 47 frames more undecodable for 47 other reasons"
+
+
+def test_convert_counts_frames_the_output_format_cannot_hold(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """python-can's TRC writer warns and writes nothing for CAN FD, error and remote frames:
+    'written' counts what is in the output and the rest is one warning line (before, all were
+    'written' and the writer's warnings were reported as lines the reader skipped)."""
+    log = tmp_path / "mixed.log"
+    log.write_text("(1.000000) can0 1D0#0102030405060708\n"
+                   "(1.001000) can0 123##10011223344556677\n"  # CAN FD, 8 bytes
+                   "(1.002000) can0 20000080#0000000000000000\n"  # error frame
+                   "(1.003000) can0 1D0#R\n"  # remote frame
+                   "(1.004000) can0 18FF1234#00\n")  # extended, 1 byte
+    out = tmp_path / "mixed.trc"
+    assert main(["can", "convert", str(log), str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "5 frames read, 2 written\n" in cap.out and "skipped" not in cap.out
+    assert cap.err.strip() == (
+        "hil can convert: warning: 3 frames not written, the output format cannot hold them: "
+        "1 (TRCWriter: Logging CAN FD is not implemented), 1 (TRCWriter: Logging error frames "
+        "is not implemented), 1 (TRCWriter: Logging remote frames is not implemented)")
+    back = list(can.LogReader(out))
+    assert [(m.arbitration_id, bytes(m.data)) for m in back] == [
+        (0x1D0, bytes(range(1, 9))), (0x18FF1234, b"\x00")]
+    assert main(["can", "convert", str(log), str(tmp_path / "mixed.asc")]) == 0
+    cap = capsys.readouterr()
+    assert "5 frames read, 5 written\n" in cap.out and cap.err == ""
