@@ -5,6 +5,8 @@ trajectory file that evo reads (``evo_ape tum truth.txt estimate.txt``;
 from __future__ import annotations
 
 import argparse
+import sys
+from collections import Counter
 from pathlib import Path
 
 from hil.outputs import add_force_argument, atomic_output, check_output
@@ -28,15 +30,26 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run_tum(args: argparse.Namespace) -> int:
-    from hil.pipeline.tum import format_tum, poses_from_log
+    from hil.pipeline.tum import TumExportError, format_tum, poses_from_log
 
     out = Path(args.out)
     check_output(out, force=args.force, inputs=[args.log])
     n = 0
+    left_out: Counter[str] = Counter()
     with atomic_output(out, force=args.force, inputs=[args.log]) as tmp, \
             open(tmp, "w", encoding="ascii") as f:
-        for line in format_tum(poses_from_log(args.log, args.topic)):
+        for line in format_tum(poses_from_log(args.log, args.topic, left_out)):
             f.write(line)
             n += 1
+        if n == 1:
+            raise TumExportError(f"{args.log}: no pose on {args.topic} evo could use "
+                                 f"({_reasons(left_out)})")
     print(f"hil export tum: {n - 1} poses of {args.topic} -> {out}")
+    if left_out:
+        print(f"hil export tum: warning: left out {sum(left_out.values())} poses: "
+              f"{_reasons(left_out)}", file=sys.stderr)
     return 0
+
+
+def _reasons(counts: Counter[str]) -> str:
+    return ", ".join(f"{n} {why}" for why, n in counts.most_common())

@@ -4,13 +4,17 @@ lines starting with ``#`` are comments (one header line here).
 
 :func:`poses_from_log` reads ``foxglove.PoseInFrame`` messages of a topic (``/slam/pose``,
 ``/groundtruth/pose``) from an MCAP log; the time is the message's ``timestamp`` (the log time
-when it is unset). :func:`format_tum` writes the seconds with all nine decimals of the integer
-nanoseconds and the numbers with Python's shortest round-trip repr, so nothing is rounded.
+when it is unset); a pose evo could not use (non-finite, not a unit quaternion, a stamp not
+after the previous one) is left out and counted. :func:`format_tum` writes the seconds with
+all nine decimals of the integer nanoseconds and the numbers with Python's shortest round-trip
+repr, so nothing is rounded.
 """
 
 from __future__ import annotations
 
+import math
 import os
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -18,6 +22,7 @@ from logs import read_messages
 
 POSE_SCHEMA = "foxglove.PoseInFrame"
 HEADER = "# timestamp tx ty tz qx qy qz qw"
+UNIT_TOLERANCE = 1e-6  #: |norm - 1| of a quaternion still taken as a rotation
 
 
 class TumExportError(ValueError):
@@ -46,9 +51,24 @@ def format_tum(poses: Iterable[StampedPose]) -> Iterator[str]:
         yield seconds(p.stamp_ns) + " " + " ".join(repr(float(v)) for v in numbers) + "\n"
 
 
-def poses_from_log(path: str | os.PathLike[str], topic: str) -> Iterator[StampedPose]:
-    """The ``foxglove.PoseInFrame`` messages of ``topic``, in log-time order."""
+def pose_problem(pose: StampedPose, last_ns: int | None) -> str | None:
+    """Why evo could not use ``pose`` after one stamped ``last_ns`` (None: it can). evo's
+    check wants finite numbers, unit quaternions (to 1e-6 here) and ascending stamps."""
+    if not all(math.isfinite(v) for v in (*pose.position, *pose.orientation)):
+        return "non-finite position or orientation"
+    if abs(math.sqrt(sum(v * v for v in pose.orientation)) - 1.0) > UNIT_TOLERANCE:
+        return "orientation not a unit quaternion"
+    if last_ns is not None and pose.stamp_ns <= last_ns:
+        return "stamp not after the previous pose"
+    return None
+
+
+def poses_from_log(path: str | os.PathLike[str], topic: str,
+                   left_out: Counter[str] | None = None) -> Iterator[StampedPose]:
+    """The ``foxglove.PoseInFrame`` messages of ``topic``, in log-time order; a pose that
+    :func:`pose_problem` refuses is left out and counted in ``left_out`` by reason."""
     seen = False
+    last_ns: int | None = None
     with read_messages([path], topics=[topic]) as stream:
         for record in stream:
             if record.schema_name != POSE_SCHEMA:
@@ -58,6 +78,13 @@ def poses_from_log(path: str | os.PathLike[str], topic: str) -> Iterator[Stamped
             seen = True
             t = msg.timestamp.ToNanoseconds() if msg.HasField("timestamp") else 0
             q, p = msg.pose.orientation, msg.pose.position
-            yield StampedPose(t or record.log_time_ns, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+            pose = StampedPose(t or record.log_time_ns, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+            why = pose_problem(pose, last_ns)
+            if why is not None:
+                if left_out is not None:
+                    left_out[why] += 1
+                continue
+            last_ns = pose.stamp_ns
+            yield pose
     if not seen:
         raise TumExportError(f"{path}: no messages on {topic}")

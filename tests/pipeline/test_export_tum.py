@@ -91,3 +91,48 @@ def test_export_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     assert "carries hil.UltrasoundRange" in capsys.readouterr().err
     assert main(["export", "tum", str(log), "-o", str(log), "--force"]) == 2
     assert "is the input file" in capsys.readouterr().err
+
+
+def test_poses_evo_cannot_use_are_left_out_and_counted(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A NaN position, an unset (zero) orientation, a stamp repeated and one going back: evo's
+    check refuses such a file (they were written as they came); left out, counted, and what
+    is written passes evo's check. Nothing usable: one error line, no file."""
+    from evo.tools import file_interface
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+    def pose(t: int, x: float, w: float = 1.0) -> PoseInFrame:
+        p = PoseInFrame(frame_id="map")
+        p.timestamp.FromNanoseconds(t)
+        p.pose.position.x = x
+        p.pose.orientation.w = w
+        return p
+
+    log = tmp_path / "odd.mcap"
+    ms = 1_000_000
+    stamps = [T0, T0 + 10 * ms, T0 + 20 * ms, T0 + 30 * ms, T0 + 30 * ms, T0 + 5 * ms,
+              T0 + 40 * ms]
+    values = [(0.0, 1.0), (1.0, 1.0), (math.nan, 1.0), (3.0, 0.0), (4.0, 1.0), (5.0, 1.0),
+              (6.0, 1.0)]
+    with Recorder(log, mode="offline") as rec:
+        for i, (t, (x, w)) in enumerate(zip(stamps, values, strict=True)):
+            rec.write("/slam/pose", pose(t, x, w), log_time_ns=T0 + i)
+    out = tmp_path / "odd.txt"
+    assert main(["export", "tum", str(log), "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "4 poses of /slam/pose" in cap.out
+    assert cap.err.strip() == (
+        "hil export tum: warning: left out 3 poses: 1 non-finite position or orientation, "
+        "1 orientation not a unit quaternion, 1 stamp not after the previous pose")
+    assert [float(line.split()[1]) for line in out.read_text().splitlines()[1:]] == \
+        [0.0, 1.0, 4.0, 6.0]
+    ok, details = file_interface.read_tum_trajectory_file(str(out)).check()
+    assert ok, details
+    bad = tmp_path / "bad.mcap"
+    with Recorder(bad, mode="offline") as rec:
+        rec.write("/slam/pose", pose(T0, math.inf), log_time_ns=T0)
+    assert main(["export", "tum", str(bad), "-o", str(tmp_path / "b.txt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"hil: error: {bad}: no pose on /slam/pose evo could use "
+                   "(1 non-finite position or orientation)"]
+    assert not (tmp_path / "b.txt").exists()
