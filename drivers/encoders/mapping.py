@@ -162,6 +162,13 @@ class DbcWheelDecoder:
         for name in wanted:
             if name is not None and name not in names:
                 raise ConfigError(f"DBC message {mapping.message} has no signal {name!r}")
+        #: mapped signals that only some frames hold (their multiplexer's values)
+        self._muxed = tuple(n for n in wanted if n is not None and names[n].multiplexer_ids)
+        pages = [{(names[n].multiplexer_signal, v) for v in names[n].multiplexer_ids}
+                 for n in self._muxed]
+        if pages and not set.intersection(*pages):
+            raise ConfigError(f"DBC message {mapping.message}: signals {', '.join(self._muxed)} "
+                              "are never in one frame (other multiplexer values)")
         self.frame_id: int = self.message.frame_id
         self.extended: bool = bool(self.message.is_extended_frame)
         self.length: int = self.message.length
@@ -227,6 +234,9 @@ class DbcWheelDecoder:
         except Exception as exc:  # cantools raises several types; normalise to ours
             raise DecodeError(f"cannot decode {self.mapping.message}: {exc}") from exc
         m = self.mapping
+        if self._muxed and any(n not in sig for n in self._muxed):  # another multiplexer value
+            absent = ", ".join(n for n in self._muxed if n not in sig)
+            raise DecodeError(f"{m.message} frame without {absent} (multiplexed)")
         if m.checksum_signal:
             expected = self._checksum(data)
             if int(sig[m.checksum_signal]) != expected:

@@ -190,3 +190,38 @@ def test_mapping_against_dbc_errors(third_party_data: Path, tmp_path: Path) -> N
         DbcWheelDecoder(broken, WheelSignalMapping.from_config(HONDA_MAPPING))
     assert isinstance(cantools.database.load_file(str(dbc)), cantools.database.can.Database)
     assert math.isclose(WheelSignalMapping.from_config(HONDA_MAPPING).speed_scale_mps, 1 / 3.6)
+
+
+MUX_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: ECU
+
+BO_ 464 WHEELS: 8 ECU
+ SG_ PAGE M : 0|8@1+ (1,0) [0|255] "" ECU
+ SG_ LEFT m0 : 15|16@0+ (0.01,0) [0|655.35] "km/h" ECU
+ SG_ RIGHT m0 : 31|16@0+ (0.01,0) [0|655.35] "km/h" ECU
+ SG_ OTHER m1 : 8|16@1+ (0.01,0) [0|655.35] "km/h" ECU
+"""
+
+
+def test_multiplexed_wheel_signals(tmp_path: Path) -> None:
+    """Wheel speeds on multiplexer page 0 (big-endian): a page-0 frame decodes, a frame of
+    another page is a DecodeError (it was a KeyError out of the receive loop: an internal
+    error of hil perceive); signals on different pages are refused when the decoder is made."""
+    dbc = tmp_path / "mux.dbc"
+    dbc.write_text(MUX_DBC)
+    mapping = {"message": "WHEELS", "left_signal": "LEFT", "right_signal": "RIGHT",
+               "kind": "speed", "speed_unit": "km/h"}
+    dec = DbcWheelDecoder(dbc, WheelSignalMapping.from_config(mapping))
+    s = dec.decode(can.Message(arbitration_id=464, is_extended_id=False,
+                               data=bytes([0, 0x10, 0x27, 0x03, 0xE8, 0, 0, 0])))
+    assert s is not None and (s.left, s.right) == pytest.approx((41.35 / 3.6, 10.0 / 3.6))
+    page1 = can.Message(arbitration_id=464, is_extended_id=False, data=bytes([1] + [0] * 7))
+    with pytest.raises(DecodeError, match="frame without LEFT, RIGHT"):
+        dec.decode(page1)
+    with pytest.raises(ConfigError, match="LEFT, OTHER are never in one frame"):
+        DbcWheelDecoder(dbc, WheelSignalMapping.from_config({**mapping, "right_signal": "OTHER"}))
