@@ -32,6 +32,7 @@ and offset applied), then multiplied by ``speed_scale_mps`` for ``kind="speed"``
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -243,6 +244,8 @@ class DbcWheelDecoder:
                 raise ChecksumError(f"{m.message} checksum {int(sig[m.checksum_signal])}, "
                                     f"expected {expected}")
         left, right = float(sig[m.left_signal]), float(sig[m.right_signal])
+        if not (math.isfinite(left) and math.isfinite(right)):  # a float signal's NaN or inf
+            raise DecodeError(f"{m.message}: wheel values {left}, {right} are not finite")
         if m.kind == "speed":
             left *= m.speed_scale_mps
             right *= m.speed_scale_mps

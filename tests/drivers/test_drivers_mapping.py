@@ -225,3 +225,44 @@ def test_multiplexed_wheel_signals(tmp_path: Path) -> None:
         dec.decode(page1)
     with pytest.raises(ConfigError, match="LEFT, OTHER are never in one frame"):
         DbcWheelDecoder(dbc, WheelSignalMapping.from_config({**mapping, "right_signal": "OTHER"}))
+
+
+FLOAT_DBC = """VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: ECU
+
+BO_ 2566853172 WHEELS_F: 8 ECU
+ SG_ LEFT : 0|32@1- (1,0) [0|0] "m/s" ECU
+ SG_ RIGHT : 32|32@1- (1,0) [0|0] "m/s" ECU
+
+SIG_VALTYPE_ 2566853172 LEFT : 1;
+SIG_VALTYPE_ 2566853172 RIGHT : 1;
+"""
+
+
+@pytest.mark.parametrize("kind", ["speed", "ticks"])
+def test_non_finite_float_wheel_signals_are_decode_errors(tmp_path: Path, kind: str) -> None:
+    """IEEE float signals (extended id) holding NaN or inf: a DecodeError. Before, ticks raised
+    ValueError / OverflowError out of the receive loop and speeds went on as NaN / inf."""
+    import struct
+
+    dbc = tmp_path / "float.dbc"
+    dbc.write_text(FLOAT_DBC)
+    dec = DbcWheelDecoder(dbc, WheelSignalMapping.from_config(
+        {"message": "WHEELS_F", "left_signal": "LEFT", "right_signal": "RIGHT", "kind": kind,
+         **({"speed_unit": "m/s"} if kind == "speed" else {})}))
+
+    def frame(left: float, right: float) -> can.Message:
+        return can.Message(arbitration_id=0x18FF1234, is_extended_id=True,
+                           data=struct.pack("<ff", left, right))
+
+    s = dec.decode(frame(1.5, -2.0))
+    assert s is not None
+    assert (s.left, s.right) == ((1.5, -2.0) if kind == "speed" else (1, 65534))
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(DecodeError, match="not finite"):
+            dec.decode(frame(0.0, bad))
