@@ -63,6 +63,12 @@ def run(args: argparse.Namespace) -> int:
         session = FieldSession(world, tmp, seed=seed, duration_s=duration,
                                realtime=args.realtime)
         summary = session.run(progress=progress)
+        lost = session.lost_writes()
+        if lost:  # a simulated log with holes is not the run asked for: no file
+            from logs.errors import RecorderError
+
+            raise RecorderError(f"{out}: {lost} messages could not be written (the warnings "
+                                "above say why); nothing written")
     if tty:
         print(file=sys.stderr)
     c = summary.counts

@@ -60,6 +60,7 @@ from hil.head_sweep import (
 )
 from hil.pipeline import truth
 from hil_base.clock import Clock, SystemClock
+from hil_base.ratelimit import RateLimitedLog
 from hil_base.taps import CanMessageLike, Direction, Tap
 from hil_mocks.errors import MockError
 from hil_mocks.motion import WheelTravel
@@ -73,6 +74,7 @@ from logs import Recorder
 from logs.taps import RecorderTap
 
 LOG = logging.getLogger(__name__)
+WRITE_ERROR_LOG_INTERVAL_S = 10.0  # at most one log line per failing topic and interval
 NS = 1_000_000_000
 #: the simulated clock starts here, 2026-01-01T00:00:00Z (as hil eval run)
 EPOCH_NS = 1_767_225_600_000_000_000
@@ -209,6 +211,7 @@ class FieldSession:
         self.devices: dict[str, Device] = {}
         self.sweep: HeadSweep | None = None
         self.write_errors = 0
+        self._write_log = RateLimitedLog(LOG, WRITE_ERROR_LOG_INTERVAL_S)
         self._fed = 0  # PTZ bytes the driver wrote that the simulator has read
         self._ptz_lost = 0  # bytes the simulators wrote that a closed driver will never read
         self._rf_lost = 0
@@ -221,10 +224,13 @@ class FieldSession:
             return False
         try:
             rec.write(topic, message, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns)
-        except Exception:
+        except Exception as exc:  # a full disk: counted, one line per topic and 10 s
             with self._lock:
                 self.write_errors += 1
-            LOG.exception("cannot write %s", topic)
+                total = self.write_errors
+            self._write_log.log(logging.WARNING, (topic, type(exc)),
+                                "cannot write %s (%d write errors so far): %s: %s", topic, total,
+                                type(exc).__name__, exc)
             return False
         with self._lock:
             self.counts[topic] = self.counts.get(topic, 0) + 1
@@ -307,6 +313,13 @@ class FieldSession:
         return d
 
     # ------------------------------------------------------------------ reporting
+    def lost_writes(self) -> int:
+        """Messages that could not be written: decoded ones (``write_errors``) and the raw
+        frames and bytes of the recorder's tap."""
+        names = getattr(self, "_names", None)
+        with self._lock:
+            return self.write_errors + (names.inner.errors if names is not None else 0)
+
     def health(self) -> dict[str, Any]:
         out: dict[str, Any] = {key: drv.health().as_dict() for key, drv in self.devices.items()}
         if self.rig is not None:

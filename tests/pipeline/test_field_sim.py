@@ -119,6 +119,36 @@ def test_hil_simulate_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert main(["simulate", "--world", "moon", "-o", str(tmp_path / "g.mcap")]) == 2
 
 
+def test_hil_simulate_with_writes_failing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                          capsys: pytest.CaptureFixture[str],
+                                          caplog: pytest.LogCaptureFixture) -> None:
+    """A disk that fills: every write of /ultrasound/range fails. One warning line per topic
+    and 10 s (it was a traceback per message: 1198 on a full disk), exit 2, no output file
+    (it was 'wrote OUT', exit 0, the ranges missing)."""
+    from logs import Recorder
+    from logs.errors import RecorderError
+
+    write = Recorder.write
+
+    def failing(self: Recorder, topic: str, message: object, **kw: object) -> None:
+        if topic == "/ultrasound/range":
+            raise RecorderError("write failed: [Errno 28] No space left on device")
+        write(self, topic, message, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Recorder, "write", failing)
+    out = tmp_path / "f.mcap"
+    assert main(["simulate", "--world", "room", "--duration", "1", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert not [r for r in caplog.records if r.exc_info]  # no traceback logged
+    warned = [r.getMessage() for r in caplog.records if "cannot write" in r.getMessage()]
+    assert len(warned) == 1 and "/ultrasound/range (1 write errors so far)" in warned[0]
+    assert err[-1].startswith(f"hil: error: {out}: ") and "messages could not be written" \
+        in err[-1]
+    lost = int(err[-1].removeprefix(f"hil: error: {out}: ").split()[0])
+    assert lost >= 9  # the ranges: 10 Hz for 1 s
+    assert not out.exists() and not list(tmp_path.glob(".f.mcap*"))
+
+
 def test_realtime_run_on_the_wall_clock(tmp_path: Path) -> None:
     out = tmp_path / "rt.mcap"
     proc = subprocess.run([sys.executable, "-m", "hil.cli", "simulate", "--world", "room",
