@@ -8,6 +8,7 @@ is complete, so a failed recovery never leaves a half-written OUT.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,7 +97,8 @@ def recover(
             writer.close()
             os.replace(tmp, dst_p)
         except BaseException:
-            writer.close()
+            with contextlib.suppress(Exception):  # a full disk fails the close too
+                writer.close()
             tmp.unlink(missing_ok=True)
             raise
         report.channels = len(channel_ids)

@@ -171,6 +171,28 @@ def test_recover_bad_length_reports_it(tmp_path: Path, good: Path,
         assert list(make_reader(f).iter_messages()) == []
 
 
+def test_recover_on_a_full_disk_leaves_no_file(tmp_path: Path, good: Path,
+                                               monkeypatch: pytest.MonkeyPatch,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """ENOSPC while the recovered copy is written, again when the writer closes: one line,
+    exit 2, no output and no hidden temporary file (the close's second error skipped the
+    clean-up: .OUT.recovering-<pid> stayed behind)."""
+    import errno
+
+    from logs.mcap_writer import McapFileWriter
+
+    def full(self: McapFileWriter, *args: object, **kw: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(McapFileWriter, "add_message", full)
+    monkeypatch.setattr(McapFileWriter, "close", full)
+    out = tmp_path / "out.mcap"
+    assert main(["log", "recover", str(good), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.mcap"]
+
+
 def test_recover_refuses_output_equal_input(tmp_path: Path, good: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     before = _sha(good)
