@@ -49,6 +49,10 @@ TRUTH_TOPIC = "/groundtruth/pose"
 RAW_TOPICS = ("/can/rx", "/ptz/serial/rx", "/ultrasound/serial/rx", "/camera/image")
 #: steps are released in stamp order once they are this much older than the newest one
 DEFAULT_REORDER_WINDOW_NS = 1_000_000_000
+#: larger odometry increments (m, rad) and ranges (m) are no robot's: another tool's log or a
+#: broken decoder. They are left out and counted (an increment of 1e20 m ended the SLAM with
+#: "a landmark coincides with the sensor"; a range of 1e308 m overflowed the float32 map).
+MAX_PLAUSIBLE_M = 1e6
 
 
 class StreamTopicsError(LogError):
@@ -131,6 +135,9 @@ def odometry_step(msg: Any, log_ns: int, counts: StreamCounts) -> MotionStep | N
     if not np.isfinite(u).all():
         counts.dropped["odometry: non-finite increment"] += 1
         return None
+    if np.abs(u).max() > MAX_PLAUSIBLE_M:
+        counts.dropped["odometry: increment beyond 1e6 m or rad"] += 1
+        return None
     if semidefinite_problem(q) is not None:
         counts.dropped["odometry: covariance not positive semi-definite"] += 1
         return None
@@ -156,6 +163,10 @@ def observation_set(msg: Any, log_ns: int, counts: StreamCounts) -> ObservationS
         c = np.asarray(o.covariance, dtype=float).reshape(2, 2)
         if not (math.isfinite(z[0]) and math.isfinite(z[1])):
             counts.dropped["observation: non-finite range or bearing"] += 1
+            continue
+        if not 0.0 < z[0] <= MAX_PLAUSIBLE_M or abs(z[1]) > MAX_PLAUSIBLE_M:
+            counts.dropped["observation: range not in (0, 1e6] m or bearing beyond 1e6 rad"] \
+                += 1
             continue
         if not (np.isfinite(c).all() and abs(c[0, 1] - c[1, 0]) <= 1e-9 * np.max(np.abs(c))
                 and c[0, 0] > 0.0 and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] > 0.0):

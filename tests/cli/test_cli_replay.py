@@ -323,6 +323,44 @@ def test_odometry_steps_made_without_a_second_check_are_what_the_constructor_mak
     assert counts.dropped["odometry: covariance not positive semi-definite"] == 1
 
 
+def test_implausible_increments_and_ranges_are_left_out_and_counted(tmp_path: Path) -> None:
+    """An odometry increment of 1e20 m ended the replay (the EKF's landmarks then 'coincide
+    with the sensor' in float64), a range of 1e308 m crashed the map's float32 point cloud
+    (internal error), negative and zero ranges were used: each is left out and counted, the
+    run goes on."""
+    from hil.stream import observation_set
+
+    counts = StreamCounts()
+    cov9 = (1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6)
+    for dx, dtheta, kept in [(0.01, 0.0, True), (1e20, 0.0, False), (0.01, -2e6, False),
+                             (1e6, 0.0, True)]:
+        step = odometry_step(WheelOdometry(T0_NS, dx_m=dx, dtheta_rad=dtheta, covariance=cov9),
+                             T0_NS, counts)
+        assert (step is not None) == kept
+    assert counts.dropped["odometry: increment beyond 1e6 m or rad"] == 2
+    cov4 = (0.01, 0.0, 0.0, 0.001)
+    obs = [LandmarkObservation(r, b, cov4) for r, b in
+           [(3.0, 0.2), (-5.0, 0.1), (0.0, 0.1), (1e308, 0.0), (2.0, 1e10), (1e6, -3.0)]]
+    oset = observation_set(LandmarkObservations(T0_NS, tuple(obs)), T0_NS, counts)
+    assert oset is not None and oset.z.tolist() == [[3.0, 0.2], [1e6, -3.0]]
+    assert counts.dropped["observation: range not in (0, 1e6] m or bearing beyond 1e6 rad"] \
+        == 4
+    log = tmp_path / "odd.mcap"
+    with Recorder(log, mode="offline") as rec:
+        for i in range(200):
+            t = T0_NS + i * 50_000_000
+            rec.write("/odometry/wheels", WheelOdometry(t, dx_m=1e20 if i == 50 else 0.01,
+                                                        covariance=cov9), log_time_ns=t)
+            r = 1e308 if i == 60 else 3.0
+            rec.write("/perception/landmarks", LandmarkObservations(
+                t, (LandmarkObservation(r, 0.2, cov4),)), log_time_ns=t + 1)
+    res = replay(log, tmp_path / "out.mcap")
+    assert res["stream"]["dropped"] == {
+        "observation: range not in (0, 1e6] m or bearing beyond 1e6 rad": 1,
+        "odometry: increment beyond 1e6 m or rad": 1}
+    assert res["stream"]["observation_sets"] == 200 and res["stream"]["odometry"] == 199
+
+
 def _with_foreign_channel(src: Path, dst: Path, topic: str, *, keep: list[str]) -> int:
     """``src``'s ``keep`` topics plus ``topic`` in JSON (another tool's message under one of
     our names), one message beside each kept one; returns how many foreign ones."""
