@@ -25,6 +25,7 @@ Public API (stable)::
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import time
@@ -36,6 +37,7 @@ from drivers.camera.source import Frame, FrameSource, FrameSourceError, _Pace
 from drivers.errors import ConfigError
 from hil_base.clock import Clock
 
+LOG = logging.getLogger(__name__)
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
 
 
@@ -106,6 +108,9 @@ class VideoCaptureSource(FrameSource):
         self.size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
                      int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0))
         self._pace = _Pace(self.fps, rate if self.kind == "file" else 0.0)
+        #: frames a file's container declares (0: unknown); fewer read by its end are dropped
+        self.declared_frames = (int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+                                if self.kind == "file" else 0)
         self._sequence = 0
         self._pos_msec = cv2.CAP_PROP_POS_MSEC
 
@@ -125,6 +130,12 @@ class VideoCaptureSource(FrameSource):
         if not ok or image is None:
             if self.kind == "file":
                 self.ended = True
+                missing = self.declared_frames - self._pace.n
+                if missing > 0:  # a damaged or cut file: what could not be read is counted
+                    self.counters.dropped += missing
+                    LOG.warning("camera %s: the file ended after %d of its %d frames (%d "
+                                "unreadable, counted as dropped)", self.source, self._pace.n,
+                                self.declared_frames, missing)
                 return None
             raise FrameSourceError(f"camera {self.source}: read failed (device gone?)")
         self._pace.n += 1

@@ -383,6 +383,33 @@ def test_hil_camera_grab_never_writes_over_its_input_or_an_old_output(
     assert src.read_bytes() == before and not (tmp_path / "src.mcap.part").exists()
 
 
+def test_a_cut_video_file_counts_the_frames_it_lost(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A video file cut in the middle: OpenCV's reads end early and the file looked complete
+    (20 of 40 frames, '0 dropped'). The frames its container declares but no read gave are
+    counted as dropped; a whole file drops none."""
+    whole = _video(tmp_path / "whole.avi", [(7 * i) % 200 + 20 for i in range(40)])
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: len(data) // 2])
+    src = VideoCaptureSource(str(whole), ManualClock(0))
+    n = 0
+    while not src.ended:
+        n += src.read(0.0) is not None
+    assert (n, src.declared_frames, src.counters.dropped) == (40, 40, 0)
+    src.close()
+    src = VideoCaptureSource(str(cut), ManualClock(0))
+    n = 0
+    while not src.ended:
+        n += src.read(0.0) is not None
+    assert src.declared_frames == 40 and 0 < n < 40 and src.counters.dropped == 40 - n
+    src.close()
+    out = tmp_path / "cut.mcap"
+    assert main(["camera", "grab", "--source", str(cut), "-o", str(out)]) == 0
+    assert f"({n} frames, 0 calibrations; 0 stale skipped, {40 - n} dropped by the source" \
+        in capsys.readouterr().out
+
+
 def test_frame_needs_pixels_or_bytes() -> None:
     with pytest.raises(ValueError):
         Frame(0)
