@@ -169,7 +169,13 @@ class TappedBus(can.BusABC):
                           self.tap_errors)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        msg = self._inner.recv(timeout)
+        try:
+            msg = self._inner.recv(timeout)
+        except (ValueError, IndexError) as exc:
+            # python-can's text interfaces (slcan, ...) parse a garbled line with int(): line
+            # noise or a wrong baud rate is a failed receive (counted), not a loop crash
+            raise can.CanOperationError(f"garbled frame from {self.channel_name}: "
+                                        f"{type(exc).__name__}: {exc}") from exc
         if msg is not None:
             self._call_tap(msg, "rx")
         return msg, True

@@ -208,3 +208,28 @@ def test_socket_url_against_a_local_server() -> None:
         thread.join(2.0)
     finally:
         server.close()
+
+
+def test_a_garbled_slcan_line_is_a_recoverable_receive_error() -> None:
+    """Line noise on an SLCAN adapter's serial line: python-can's parser raises ValueError
+    from recv. Through the tapped bus it is a can.CanOperationError (counted, recoverable in
+    the encoder driver: it was a traceback per line from the receive loop), and the next good
+    frame is read."""
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tap = RecordingTap()
+    try:
+        with open_can(f"slcan:{os.ttyname(slave)}@500000", tap=tap) as bus:
+            os.write(master, b"tZZZ8\r")  # not hex
+            with pytest.raises(can.CanOperationError, match="garbled frame from .*ValueError"):
+                bus.recv(1.0)
+            os.write(master, b"t1D020102\r")
+            msg = bus.recv(1.0)
+            assert msg is not None and (msg.arbitration_id, bytes(msg.data)) == (0x1D0, b"\x01\x02")
+            assert [c[2:] for c in tap.can] == [(0x1D0, b"\x01\x02")]
+    finally:
+        os.close(master)
+        os.close(slave)
