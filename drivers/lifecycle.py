@@ -39,6 +39,7 @@ from typing import ClassVar, Generic, Self, TypeVar
 from drivers.errors import ConfigError, LifecycleError
 from hil_base.checks import Real, check_fields, rule
 from hil_base.clock import Clock
+from hil_base.ratelimit import RateLimitedLog
 
 LOG = logging.getLogger(__name__)
 
@@ -108,6 +109,8 @@ class PollingDriver(Generic[E]):
         self._stop = threading.Event()
         self._poll_lock = threading.Lock()
         self.loop_errors = 0
+        self._loop_errors_seen: set[str] = set()
+        self._loop_error_log = RateLimitedLog(LOG, 10.0)  # repeats: one line per 10 s
 
     @property
     def state(self) -> LifecycleState:
@@ -192,10 +195,17 @@ class PollingDriver(Generic[E]):
             try:
                 with self._poll_lock:
                     self._poll(self.poll_interval_s)
-            except Exception:
+            except Exception as exc:
                 self.loop_errors += 1
-                LOG.exception("%s receive loop error (%d so far)", type(self).__name__,
-                              self.loop_errors)
+                key = type(exc).__name__
+                if key not in self._loop_errors_seen:  # its traceback once per type ...
+                    self._loop_errors_seen.add(key)
+                    LOG.exception("%s receive loop error (%d so far)", type(self).__name__,
+                                  self.loop_errors)
+                else:  # ... then one line per type and 10 s
+                    self._loop_error_log.log(logging.ERROR, key,
+                                             "%s receive loop error (%d so far): %s: %s",
+                                             type(self).__name__, self.loop_errors, key, exc)
                 self._stop.wait(self.poll_interval_s)
             if self._idle_wait_s() > 0:
                 self._stop.wait(self._idle_wait_s())

@@ -298,7 +298,8 @@ def test_lifecycle_rules() -> None:
         EncoderDriverConfig(geometry=GEOM, dbc_path="x.dbc")
 
 
-def test_thread_survives_poll_exceptions(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_thread_survives_poll_exceptions(monkeypatch: pytest.MonkeyPatch,
+                                         caplog: pytest.LogCaptureFixture) -> None:
     d = EncoderDriver(ScriptedBus([]), ManualClock(), CONFIG)
     d.poll_interval_s = 0.005
     calls = {"n": 0}
@@ -315,3 +316,7 @@ def test_thread_survives_poll_exceptions(monkeypatch: pytest.MonkeyPatch) -> Non
             time.sleep(0.01)
         assert d.running
     assert d.health().loop_errors >= 3
+    # the traceback once, then one line per 10 s (it was a traceback per poll)
+    lines = [r for r in caplog.records if "receive loop error" in r.getMessage()]
+    assert [r.exc_info is not None for r in lines] == [True, False]
+    assert lines[1].getMessage().endswith("ValueError: bug")
