@@ -442,14 +442,28 @@ class _Footer:
     summary_crc: int
 
 
+#: the most a zstd frame can expand (an RLE block: 4 bytes for 128 KiB), and room for headers
+_ZSTD_MAX_RATIO = 32768
+_ZSTD_SLACK = 1 << 20
+
+
 def _decompress(compression: str, payload: Any, size: int, crc: int, chunk: Any) -> bytes:
-    if compression == "":
-        data = payload
-    elif compression == "zstd":
-        data = zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
-    else:  # lz4 and whatever else mcap supports
-        stream, _ = get_chunk_data_stream(chunk, validate_crc=False)
-        data = stream.read(size) if size else b""
+    if compression == "zstd" and size > _ZSTD_MAX_RATIO * len(payload) + _ZSTD_SLACK:
+        # a frame without its content size gets an output buffer of the header's size: a
+        # claim of 1 TB was a MemoryError (an internal error of every reader)
+        raise CorruptLogError(f"chunk header says {size} bytes uncompressed, more than "
+                              f"{len(payload)} zstd bytes can hold")
+    try:
+        if compression == "":
+            data = payload
+        elif compression == "zstd":
+            data = zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
+        else:  # lz4 and whatever else mcap supports
+            stream, _ = get_chunk_data_stream(chunk, validate_crc=False)
+            data = stream.read(size) if size else b""
+    except MemoryError:
+        raise CorruptLogError(f"chunk header says {size} bytes uncompressed: more than this "
+                              "machine can hold") from None
     if len(data) != size:
         raise CorruptLogError(f"chunk decompressed to {len(data)} bytes, header says {size}")
     if crc and zlib.crc32(data) != crc:

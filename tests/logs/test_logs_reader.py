@@ -350,3 +350,57 @@ def test_lz4_chunks_and_json_messages_from_the_official_writer(tmp_path: Path) -
     assert [r.decode() for r in stream] == [{"i": i} for i in range(100)]
     rep = stream.reports[0]
     assert rep.status == "complete" and rep.compression == {"lz4"} and rep.chunks > 1
+
+
+def _chunk_claiming(path: Path, claimed: int) -> int:
+    """A zstd MCAP (100 messages, one chunk) whose chunk is recompressed without the frame's
+    content size and whose header claims ``claimed`` uncompressed bytes; returns the real
+    size."""
+    import io
+    import struct
+
+    import zstandard
+    from mcap.writer import CompressionType, Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf, compression=CompressionType.ZSTD)
+    w.start()
+    cid = w.register_channel("/t", "json", w.register_schema("s", "jsonschema", b"{}"))
+    for i in range(100):
+        w.add_message(cid, log_time=i, publish_time=i, data=b'{"a": 1}')
+    w.finish()
+    data = buf.getvalue()
+    pos = 8
+    while data[pos] != 0x06:  # the chunk
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    length = struct.unpack_from("<Q", data, pos + 1)[0]
+    body = data[pos + 9:pos + 9 + length]
+    start, end = struct.unpack_from("<QQ", body, 0)
+    n = struct.unpack_from("<I", body, 28)[0]
+    records_len = struct.unpack_from("<Q", body, 32 + n)[0]
+    raw = zstandard.ZstdDecompressor().decompress(body[40 + n:40 + n + records_len])
+    packed = zstandard.ZstdCompressor(write_content_size=False).compress(raw)
+    chunk = (struct.pack("<QQQI", start, end, claimed, 0) + struct.pack("<I", 4) + b"zstd"
+             + struct.pack("<Q", len(packed)) + packed)
+    path.write_bytes(data[:pos] + bytes([0x06]) + struct.pack("<Q", len(chunk)) + chunk
+                     + data[pos + 9 + length:])
+    return len(raw)
+
+
+def test_a_chunk_that_claims_a_terabyte_is_dropped_not_allocated(tmp_path: Path) -> None:
+    """zstd gives a frame without a content size an output buffer of the chunk header's size:
+    a claim of 1 TB was a MemoryError out of every reader (an internal error of hil log
+    info). More than a zstd frame of that length can hold: the chunk is dropped, named."""
+    bomb = tmp_path / "bomb.mcap"
+    _chunk_claiming(bomb, 1 << 40)
+    with read_messages([bomb]) as stream:
+        assert list(stream) == []
+        report = stream.reports[0]
+    assert report.status == "damaged" and len(report.dropped) == 1
+    assert "says 1099511627776 bytes uncompressed, more than" in report.dropped[0].reason
+    with pytest.raises(CorruptLogError, match="1 record"):
+        list(read_messages([bomb], strict=True))
+    honest = tmp_path / "honest.mcap"
+    size = _chunk_claiming(honest, 0)
+    _chunk_claiming(honest, size)  # the true size, no content size in the frame: readable
+    assert len(list(read_messages([honest]))) == 100
