@@ -98,23 +98,36 @@ def run(args: argparse.Namespace) -> int:
     print(f"hil perceive: faults {json.dumps(faults)}")
     log_state = replay.faults.get("log", {})
     if log_state.get("status") not in (None, "complete"):
-        why = log_state.get("reason") or f"{log_state.get('dropped', 0)} record(s) dropped"
+        why = log_state.get("reason") or _dropped(log)
         print(f"hil perceive: the log is {log_state['status']}: {why}", file=sys.stderr)
     print(f"hil perceive: wrote {out}")
     return 0
+
+
+def _read_report(log: Path) -> Any:
+    """The reader's report of ``log`` read to the end (None if it gave none)."""
+    from logs import read_messages
+
+    with read_messages([log]) as stream:
+        for _ in stream:
+            pass
+        return stream.reports[0] if stream.reports else None
+
+
+def _dropped(log: Path) -> str:
+    """What a damaged log lost (its report's ``reason`` is for a cut, not for dropped
+    records): read again, only for this line."""
+    report = _read_report(log)
+    return f"{len(report.dropped)} record(s) dropped" if report is not None else "unread"
 
 
 def _nothing_read(log: Path) -> Exception:
     """The error for a log whose channels name the topics to decode while none of their
     messages can be read (every chunk dropped, or channels without messages)."""
     from hil.pipeline.stages import PipelineError
-    from logs import read_messages
 
-    with read_messages([log]) as stream:
-        for _ in stream:
-            pass
-        reports = stream.reports
-    if not reports or reports[0].status == "complete":
+    report = _read_report(log)
+    if report is None or report.status == "complete":
         return PipelineError(f"{log}: nothing to decode (its channels hold no message)")
     return PipelineError(f"nothing to decode, no message could be read: "
-                         f"{reports[0].describe(hint=False)}")
+                         f"{report.describe(hint=False)}")

@@ -677,8 +677,7 @@ class FieldReplay:
         if stream is not None:
             reports = getattr(stream, "reports", [])
             out["log"] = {"status": reports[0].status if reports else "unknown",
-                          "reason": (reports[0].reason or "") if reports else "",
-                          "dropped": len(reports[0].dropped) if reports else 0}
+                          "reason": (reports[0].reason or "") if reports else ""}
         return out
 
     @property
