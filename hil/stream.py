@@ -49,6 +49,10 @@ TRUTH_TOPIC = "/groundtruth/pose"
 RAW_TOPICS = ("/can/rx", "/ptz/serial/rx", "/ultrasound/serial/rx", "/camera/image")
 #: steps are released in stamp order once they are this much older than the newest one
 DEFAULT_REORDER_WINDOW_NS = 1_000_000_000
+#: larger odometry increments (m, rad) and ranges (m) are no robot's: another tool's log or a
+#: broken decoder. They are left out and counted (an increment of 1e20 m ended the SLAM with
+#: "a landmark coincides with the sensor"; a range of 1e308 m overflowed the float32 map).
+MAX_PLAUSIBLE_M = 1e6
 
 
 class StreamTopicsError(LogError):
@@ -132,6 +136,9 @@ def odometry_step(msg: Any, log_ns: int, counts: StreamCounts) -> MotionStep | N
     if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dth)):
         counts.dropped["odometry: non-finite increment"] += 1
         return None
+    if max(abs(dx), abs(dy), abs(dth)) > MAX_PLAUSIBLE_M:
+        counts.dropped["odometry: increment beyond 1e6 m or rad"] += 1
+        return None
     if semidefinite_problem3(q) is not None:
         counts.dropped["odometry: covariance not positive semi-definite"] += 1
         return None
@@ -160,6 +167,10 @@ def observation_set(msg: Any, log_ns: int, counts: StreamCounts) -> ObservationS
         c00, c01, c10, c11 = np.asarray(o.covariance, dtype=float).reshape(2, 2).ravel().tolist()
         if not (isfinite(z[0]) and isfinite(z[1])):
             counts.dropped["observation: non-finite range or bearing"] += 1
+            continue
+        if not 0.0 < z[0] <= MAX_PLAUSIBLE_M or abs(z[1]) > MAX_PLAUSIBLE_M:
+            counts.dropped["observation: range not in (0, 1e6] m or bearing beyond 1e6 rad"] \
+                += 1
             continue
         if not (isfinite(c00) and isfinite(c01) and isfinite(c10) and isfinite(c11)
                 and abs(c01 - c10) <= 1e-9 * max(abs(c00), abs(c01), abs(c10), abs(c11))

@@ -20,6 +20,7 @@ signals that do not fit their message, are refused with cantools' reason).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import math
 import os
@@ -230,14 +231,15 @@ def decode_frames(
     messages: Iterable[can.Message], db: Any, only_ids: set[int] | None, report: DecodeReport
 ) -> Iterator[DecodedFrame]:
     """Decode each frame with the DBC; count every frame that cannot be in ``report``."""
-    known = {m.frame_id: m for m in db.messages}
+    # a standard and an extended frame with the same number are different messages
+    known = {(m.frame_id, bool(m.is_extended_frame)): m for m in db.messages}
     for msg in messages:
         report.frames += 1
         if msg.is_error_frame or msg.is_remote_frame:
             report.unknown_id[msg.arbitration_id] += 1
             report.reasons["error or remote frame"] += 1
             continue
-        spec = known.get(msg.arbitration_id)
+        spec = known.get((msg.arbitration_id, bool(msg.is_extended_id)))
         if spec is None:
             report.unknown_id[msg.arbitration_id] += 1
             report.reasons["id not in DBC"] += 1
@@ -263,13 +265,24 @@ def decode_frames(
         )
 
 
-def undecodable_lines(report: DecodeReport) -> list[str]:
-    """``0x1D0: 1032 frames undecodable (reason)``, one line per id and reason."""
+def undecodable_lines(report: DecodeReport, *, max_reasons: int = 3) -> list[str]:
+    """``0x1D0: 1032 frames undecodable (reason)``, one line per id and reason, the
+    ``max_reasons`` commonest per id; the rest of that id in one line (cantools puts values in
+    its reasons, e.g. every multiplexer id it did not expect, so they can be hundreds)."""
     out = []
+
+    def frames(n: int) -> str:
+        return f"{n} frame{'s' if n != 1 else ''}"
+
     for frame_id in sorted(report.undecodable_reasons):
-        for reason, n in sorted(report.undecodable_reasons[frame_id].items(),
-                                key=lambda kv: (-kv[1], kv[0])):
-            out.append(f"0x{frame_id:X}: {n} frame{'s' if n != 1 else ''} undecodable ({reason})")
+        ranked = sorted(report.undecodable_reasons[frame_id].items(),
+                        key=lambda kv: (-kv[1], kv[0]))
+        for reason, n in ranked[:max_reasons]:
+            out.append(f"0x{frame_id:X}: {frames(n)} undecodable ({reason})")
+        rest = ranked[max_reasons:]
+        if rest:
+            out.append(f"0x{frame_id:X}: {frames(sum(n for _, n in rest))} more undecodable "
+                       f"for {len(rest)} other reason{'s' if len(rest) != 1 else ''}")
     return out
 
 
@@ -287,6 +300,9 @@ def format_line(frame: DecodedFrame) -> str:
 class ConvertReport:
     frames_in: int
     frames_out: int
+    #: frames the output format's writer refused, by its warning (python-can's TRC writer
+    #: holds no CAN FD, error or remote frame: it warns and writes nothing)
+    not_written: Counter[str] = field(default_factory=Counter)
 
 
 def check_output_format(path: str | os.PathLike[str]) -> None:
@@ -314,7 +330,8 @@ def convert_log(src: str | os.PathLike[str], dst: str | os.PathLike[str],
     s, d = Path(src), Path(dst)
     if _same_file(s, d):
         raise CanLogFormatError(f"{d}: output is the input file {s}; refusing to overwrite it")
-    frames = read_log(s, stats)
+    st = stats if stats is not None else ReadStats()
+    frames = read_log(s, st)
     first = next(frames)  # input errors, or EmptyCanLogError, before creating the output
     try:
         if d.suffix.lower() == ".mcap":  # a file conversion is offline: same input, same bytes
@@ -325,18 +342,27 @@ def convert_log(src: str | os.PathLike[str], dst: str | os.PathLike[str],
             writer = can.Logger(d)
     except ValueError as exc:
         raise CanLogFormatError(f"{d}: unknown CAN log format {_suffix(d)!r}") from exc
-    n = 0
+    n = written = 0
+    refused: Counter[str] = Counter()
+    warned: list[str] = []
     try:
-        with writer:
-            writer.on_message_received(first)
-            n = 1
-            for msg in frames:
-                writer.on_message_received(msg)
+        # the writer's warnings are its own (not lines the reader skipped): a frame it warns
+        # about is one it did not write
+        with writer, _can_warnings(warned):
+            for msg in itertools.chain([first], frames):
                 n += 1
+                skipped = len(st.skipped)
+                writer.on_message_received(msg)
+                if warned:
+                    refused[warned[0]] += 1
+                    warned.clear()
+                    del st.skipped[skipped:]  # the reader's collector heard it too
+                else:
+                    written += 1
     except BaseException:
         d.unlink(missing_ok=True)  # no half-converted output that looks complete
         raise
-    return ConvertReport(frames_in=n, frames_out=n)
+    return ConvertReport(frames_in=n, frames_out=written, not_written=refused)
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,7 +27,14 @@ from mcap.reader import make_reader
 
 from hil.cli import main
 from hil.commands.replay import Pacer, replay
-from hil.stream import StreamCounts, _stamp, observation_set, odometry_step, read_steps
+from hil.stream import (
+    MAX_PLAUSIBLE_M,
+    StreamCounts,
+    _stamp,
+    observation_set,
+    odometry_step,
+    read_steps,
+)
 from logs import Recorder, read_messages
 from logs.schemas import CanFrame, LandmarkObservation, LandmarkObservations, WheelOdometry
 from slam.runner import MotionStep, ObservationSet
@@ -335,6 +343,10 @@ def _observation_set_as_before(msg: LandmarkObservations, log_ns: int,
         if not (math.isfinite(z[0]) and math.isfinite(z[1])):
             counts.dropped["observation: non-finite range or bearing"] += 1
             continue
+        if not 0.0 < z[0] <= MAX_PLAUSIBLE_M or abs(z[1]) > MAX_PLAUSIBLE_M:
+            counts.dropped["observation: range not in (0, 1e6] m or bearing beyond 1e6 rad"] \
+                += 1
+            continue
         if not (np.isfinite(c).all() and abs(c[0, 1] - c[1, 0]) <= 1e-9 * np.max(np.abs(c))
                 and c[0, 0] > 0.0 and c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0] > 0.0):
             counts.dropped["observation: covariance not positive definite"] += 1
@@ -365,7 +377,7 @@ def _observation(draw: st.DrawFn) -> LandmarkObservation:
     cov = [a, b, b * (1 + draw(st.sampled_from([0.0, 1e-12, 1e-6]))), d]
     if draw(st.booleans()):
         cov[draw(st.integers(0, 3))] = draw(_VALUE)
-    rng = draw(st.one_of(st.floats(0.1, 30.0), st.just(math.nan)))
+    rng = draw(st.one_of(st.floats(0.1, 30.0), st.sampled_from([math.nan, 0.0, -1.0, 2e6])))
     return LandmarkObservation(range_m=rng, bearing_rad=draw(st.floats(-3.0, 3.0)),
                                covariance=tuple(cov),
                                true_id=draw(st.one_of(st.none(), st.integers(0, 50))),
@@ -393,3 +405,96 @@ def test_observation_sets_made_without_a_second_check_are_what_the_constructor_m
     assert (got.true_ids, got.moving, got.sensor_pose, got.true_pose) == (
         want.true_ids, want.moving, None, None)
     assert got_counts.as_dict() == want_counts.as_dict()
+
+
+def test_implausible_increments_and_ranges_are_left_out_and_counted(tmp_path: Path) -> None:
+    """An odometry increment of 1e20 m ended the replay (the EKF's landmarks then 'coincide
+    with the sensor' in float64), a range of 1e308 m crashed the map's float32 point cloud
+    (internal error), negative and zero ranges were used: each is left out and counted, the
+    run goes on."""
+    from hil.stream import observation_set
+
+    counts = StreamCounts()
+    cov9 = (1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6)
+    for dx, dtheta, kept in [(0.01, 0.0, True), (1e20, 0.0, False), (0.01, -2e6, False),
+                             (1e6, 0.0, True)]:
+        step = odometry_step(WheelOdometry(T0_NS, dx_m=dx, dtheta_rad=dtheta, covariance=cov9),
+                             T0_NS, counts)
+        assert (step is not None) == kept
+    assert counts.dropped["odometry: increment beyond 1e6 m or rad"] == 2
+    cov4 = (0.01, 0.0, 0.0, 0.001)
+    obs = [LandmarkObservation(r, b, cov4) for r, b in
+           [(3.0, 0.2), (-5.0, 0.1), (0.0, 0.1), (1e308, 0.0), (2.0, 1e10), (1e6, -3.0)]]
+    oset = observation_set(LandmarkObservations(T0_NS, tuple(obs)), T0_NS, counts)
+    assert oset is not None and oset.z.tolist() == [[3.0, 0.2], [1e6, -3.0]]
+    assert counts.dropped["observation: range not in (0, 1e6] m or bearing beyond 1e6 rad"] \
+        == 4
+    log = tmp_path / "odd.mcap"
+    with Recorder(log, mode="offline") as rec:
+        for i in range(200):
+            t = T0_NS + i * 50_000_000
+            rec.write("/odometry/wheels", WheelOdometry(t, dx_m=1e20 if i == 50 else 0.01,
+                                                        covariance=cov9), log_time_ns=t)
+            r = 1e308 if i == 60 else 3.0
+            rec.write("/perception/landmarks", LandmarkObservations(
+                t, (LandmarkObservation(r, 0.2, cov4),)), log_time_ns=t + 1)
+    res = replay(log, tmp_path / "out.mcap")
+    assert res["stream"]["dropped"] == {
+        "observation: range not in (0, 1e6] m or bearing beyond 1e6 rad": 1,
+        "odometry: increment beyond 1e6 m or rad": 1}
+    assert res["stream"]["observation_sets"] == 200 and res["stream"]["odometry"] == 199
+
+
+def _with_foreign_channel(src: Path, dst: Path, topic: str, *, keep: list[str]) -> int:
+    """``src``'s ``keep`` topics plus ``topic`` in JSON (another tool's message under one of
+    our names), one message beside each kept one; returns how many foreign ones."""
+    from mcap.writer import Writer
+
+    n = 0
+    with src.open("rb") as fin, dst.open("wb") as fout:
+        w = Writer(fout)
+        w.start()
+        foreign = w.register_channel(topic, "json", w.register_schema("Blob", "jsonschema",
+                                                                      b"{}"))
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in make_reader(fin).iter_messages(topics=keep):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding,
+                                                       schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schemas[schema.id] if schema is not None else 0)
+            w.add_message(channels[channel.id], log_time=msg.log_time,
+                          publish_time=msg.publish_time, data=msg.data, sequence=msg.sequence)
+            w.add_message(foreign, log_time=msg.log_time, publish_time=msg.publish_time,
+                          data=b'{"range": 1}', sequence=n)
+            n += 1
+        w.finish()
+    return n
+
+
+def test_slam_inputs_of_another_schema_are_refused_or_counted(
+        tmp_path: Path, sim_can_log: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    """/perception/landmarks in JSON (another tool's log): decoded input, one line, exit 2,
+    no output; beside raw /can/rx (the stages' path), each one counted as left out. Both were
+    an internal error (AttributeError), exit 1."""
+    can_mcap = tmp_path / "can.mcap"
+    assert main(["can", "convert", str(sim_can_log.path), str(can_mcap)]) == 0
+    decoded = tmp_path / "decoded.mcap"
+    assert main(["perceive", str(can_mcap), "-o", str(decoded)]) == 0
+    bad = tmp_path / "bad.mcap"
+    _with_foreign_channel(decoded, bad, "/perception/landmarks", keep=["/odometry/wheels"])
+    capsys.readouterr()
+    out = tmp_path / "out.mcap"
+    assert main(["replay", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"hil: error: {bad}: /perception/landmarks carries Blob, not "
+                   "hil.LandmarkObservations"]
+    assert not out.exists()
+    raw = tmp_path / "raw.mcap"
+    n = _with_foreign_channel(can_mcap, raw, "/perception/landmarks", keep=["/can/rx"])
+    assert main(["replay", str(raw), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"left out {{'/perception/landmarks: AttributeError': {n}}}" in err
