@@ -72,6 +72,7 @@ CAN_ERR_BUSOFF = 0x00000040
 CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20  # RX_PASSIVE | TX_PASSIVE, data[1]
 MAX_FRAMES_PER_POLL = 4096  # bound one poll so stop() and back-off stay responsive
 RECOVERED_LOG_INTERVAL_S = 10.0  # at most one "receive errors, recovered" line per interval
+BOARD_PERIOD_S = 0.01  # the built-in board sends ENCODER_TICKS at 100 Hz (encoders/codec.py)
 
 
 class BusState(StrEnum):
@@ -106,7 +107,8 @@ class EncoderDriverConfig:
     mapping: WheelSignalMapping | None = rule(Nested(WheelSignalMapping, optional=True), None)
     #: longer silences are outages: bridged from the counters when trustworthy, else a resync
     max_gap_s: float = rule(Real("s", gt=0), 0.5)
-    #: None: the DBC cycle time (board: 0.01 s)
+    #: None: the DBC message's cycle time (board: 0.01 s); a DBC message without one: unknown,
+    #: lost frames then counted from a rolling counter only
     nominal_period_s: float | None = rule(Real("s", gt=0, optional=True), None)
     #: frames older than this vs the clock are stale; None: no limit
     max_frame_age_s: float | None = rule(Real("s", gt=0, optional=True), None)
@@ -271,9 +273,11 @@ class EncoderDriver(ReopeningDriver[OdometryEvent, can.BusABC]):
             cycle_ms = decoder.message.cycle_time
             if period is None and cycle_ms:
                 period = cycle_ms / 1000.0
-            self._decoder = decoder
+            self._decoder = decoder  # no cycle time, none configured: period unknown (None)
+        elif period is None:
+            period = BOARD_PERIOD_S
         self._odometry = DiffDriveOdometry(
-            cfg.geometry, max_gap_s=cfg.max_gap_s, nominal_period_s=period or 0.01,
+            cfg.geometry, max_gap_s=cfg.max_gap_s, nominal_period_s=period,
             max_wheel_speed_mps=cfg.max_wheel_speed_mps,
             bridge_heading_psd_rad2ps=cfg.bridge_heading_psd_rad2ps)
 

@@ -334,6 +334,11 @@ class DiffDriveOdometry:
     comes from the device clock when the sample has one, else from the frame stamps (host time
     when the frame has no stamp). Speed samples are integrated with the trapezoidal rule.
     Outages are bridged or resynced as the module docstring says.
+
+    ``nominal_period_s``: the sender's period, which turns a gap in time into a number of lost
+    frames (``counter_gaps``). None: not known (a DBC message without a cycle time, no period
+    configured): lost frames are then counted only from a rolling counter, not guessed from
+    time (a 12 Hz message read with a 10 ms guess counted thousands of "lost" frames).
     """
 
     def __init__(
@@ -341,12 +346,14 @@ class DiffDriveOdometry:
         geometry: DiffDriveGeometry,
         *,
         max_gap_s: float = 0.5,
-        nominal_period_s: float = 0.01,
+        nominal_period_s: float | None = 0.01,
         max_wheel_speed_mps: float = MAX_WHEEL_SPEED_MPS,
         bridge_heading_psd_rad2ps: float = BRIDGE_HEADING_PSD,
     ) -> None:
-        for name, value in (("max_gap_s", max_gap_s), ("nominal_period_s", nominal_period_s),
-                            ("max_wheel_speed_mps", max_wheel_speed_mps)):
+        checked = [("max_gap_s", max_gap_s), ("max_wheel_speed_mps", max_wheel_speed_mps)]
+        if nominal_period_s is not None:  # None: the period is not known (see the class doc)
+            checked.append(("nominal_period_s", nominal_period_s))
+        for name, value in checked:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"odometry: {name} must be a finite number > 0, got {value!r}")
         if not (math.isfinite(bridge_heading_psd_rad2ps) and bridge_heading_psd_rad2ps >= 0):
@@ -418,8 +425,8 @@ class DiffDriveOdometry:
             c.stale += 1
             return None
         # the counter aliases after counter_modulus lost frames: trust the clock if it says more
-        missed = max(missed, round(dt / self.nominal_period_s) - 1) if (
-            sample.device_time_ms is not None) else missed
+        if sample.device_time_ms is not None and self.nominal_period_s is not None:
+            missed = max(missed, round(dt / self.nominal_period_s) - 1)
         if missed:
             c.counter_gaps += missed
             c.gap_events += 1
@@ -479,7 +486,8 @@ class DiffDriveOdometry:
             return None
         self._interrupted = False
         c.outages += 1
-        missed = max(missed, round(gap_s / self.nominal_period_s) - 1)
+        if self.nominal_period_s is not None:
+            missed = max(missed, round(gap_s / self.nominal_period_s) - 1)
         c.counter_gaps += missed
         if not device_reset and self._bridgeable(prev, sample, max(gap_s, stamp_gap_s)):
             c.bridged += 1

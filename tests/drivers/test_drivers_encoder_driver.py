@@ -320,3 +320,29 @@ def test_thread_survives_poll_exceptions(monkeypatch: pytest.MonkeyPatch,
     lines = [r for r in caplog.records if "receive loop error" in r.getMessage()]
     assert [r.exc_info is not None for r in lines] == [True, False]
     assert lines[1].getMessage().endswith("ValueError: bug")
+
+
+@pytest.mark.parametrize("period_s, gaps", [(None, 0), (0.02, 49)])
+def test_a_dbc_message_without_cycle_time_guesses_no_lost_frames(
+        third_party_data: Path, period_s: float | None, gaps: int) -> None:
+    """The Honda WHEEL_SPEEDS subset has no cycle time and no counter is mapped: a 1 s silence
+    is one outage, and no lost frames are counted from a guessed period (the built-in board's
+    10 ms gave 4503 on the real Civic log); a configured period counts round(1 / 0.02) - 1."""
+    from drivers.encoders.mapping import DbcWheelDecoder
+
+    cfg = EncoderDriverConfig.from_config({
+        "geometry": {"wheel_radius_m": 0.33, "track_width_m": 1.6},
+        "dbc": str(third_party_data / "can/honda_wheel_speeds_subset.dbc"),
+        "mapping": {"message": "WHEEL_SPEEDS", "left_signal": "WHEEL_SPEED_FL",
+                    "right_signal": "WHEEL_SPEED_FR", "kind": "speed", "speed_unit": "km/h",
+                    "checksum_signal": "CHECKSUM", "checksum_algorithm": "honda"},
+        **({} if period_s is None else {"nominal_period_s": period_s}),
+    })
+    enc = DbcWheelDecoder(cfg.dbc_path or "", cfg.mapping)  # type: ignore[arg-type]
+    assert not enc.message.cycle_time
+    frames = [enc.encode(3.6, 3.6, timestamp=1000.0 + t) for t in (0.0, 0.02, 1.02, 1.04)]
+    with EncoderDriver(ScriptedBus(list(frames)), ManualClock(), cfg) as driver:
+        events = driver.poll()
+        h = driver.health()
+    assert h.decoded == 4 and h.outages == 1 and h.counter_gaps == gaps
+    assert len(events) >= 2 and h.checksum_failures == 0

@@ -228,3 +228,27 @@ def test_one_pass_equals_separate_functions(dl: float, dr: float, vl: float, vr:
     dx, dy, dth, cov = arc_increment_with_covariance(dl, dr, B_M, vl, vr)
     assert (dx, dy, dth) == pytest.approx(arc_increment(dl, dr, B_M), rel=1e-12, abs=1e-15)
     assert cov == pytest.approx(increment_covariance(dl, dr, B_M, vl, vr), rel=1e-12, abs=1e-20)
+
+
+
+def test_an_unknown_period_counts_lost_frames_from_the_counter_only() -> None:
+    """A sender whose period is not known (a DBC message without a cycle time, as the Honda
+    WHEEL_SPEEDS subset): a gap in time is an outage, but no number of lost frames is guessed
+    from it; a rolling counter still counts them. With a period, the same 1 s gap counts
+    round(1 s / period) - 1."""
+    def speeds(t_s: float) -> WheelSample:  # no counter, no board clock
+        return WheelSample(frame_ns=round(t_s * 1e9), kind="speed", left=0.5, right=0.5)
+
+    for period, want in ((None, 0), (0.01, 99), (0.1, 9)):
+        odo = DiffDriveOdometry(GEOM, nominal_period_s=period)
+        for k, t in enumerate((0.0, 0.08, 1.08, 1.16)):
+            odo.update(speeds(t), k)
+        c = odo.counters
+        assert (c.outages, c.counter_gaps) == (1, want), period
+    odo = DiffDriveOdometry(GEOM, nominal_period_s=None)
+    odo.update(ticks_sample(0, 0.0, 0.0), 0)
+    ev = odo.update(ticks_sample(4, 0.04, 0.04), 1)  # counter 0 -> 4: three frames lost
+    assert ev is not None and ev.missed_frames == 3 and odo.counters.counter_gaps == 3
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ConfigError):
+            DiffDriveOdometry(GEOM, nominal_period_s=bad)
