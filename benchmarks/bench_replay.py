@@ -4,6 +4,7 @@ the log's records (decoding nothing), and against going through a temporary deco
 (``hil perceive`` then ``hil replay`` of the decoded log) instead of in memory, in the same run.
 
     .venv/bin/python benchmarks/bench_replay.py [--log FIELD.mcap] [--seconds S] [--repeat N]
+    .venv/bin/python benchmarks/bench_replay.py --log FIELD.mcap --base ../other-checkout --repeat 3
 
 Without ``--log``, the demo's log is simulated first (``hil demo``'s world, seed and duration:
 the yard, seed 1, 90 s; ``--seconds`` shortens it; its time is printed, not part of the
@@ -113,12 +114,43 @@ def child(path: str, mode: str, tmp: str) -> None:
     print(json.dumps(out))
 
 
-def run_child(path: Path, mode: str) -> dict:
+def run_child(path: Path, mode: str, checkout: Path | None = None) -> dict:
+    """One measured run in a fresh process: of this checkout, or of ``checkout`` (another
+    clone with its own ``.venv``, for an A/B in turn)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    cmd = [sys.executable, __file__]
+    if checkout is not None:
+        cmd = [str(checkout / ".venv" / "bin" / "python"),
+               str(checkout / "benchmarks" / "bench_replay.py")]
+        env.pop("PYTHONPATH", None)
     with tempfile.TemporaryDirectory() as tmp:
-        proc = subprocess.run([sys.executable, __file__, "--child", str(path), mode, tmp],
-                              capture_output=True, text=True, check=True, env=env)
+        proc = subprocess.run([*cmd, "--child", str(path), mode, tmp],
+                              capture_output=True, text=True, check=True, env=env,
+                              cwd=checkout)
     return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+
+
+def against(path: Path, base: Path, repeat: int) -> None:
+    """``memory`` runs of ``base`` and of this checkout in turn, ``repeat`` rounds; the best CPU
+    time of each side, per stage, and their ratio (the host's speed drifts: in turn, not one
+    side after the other)."""
+    sides: dict[str, list[dict]] = {"base": [], "this": []}
+    for k in range(repeat):
+        for name, co in (("base", base), ("this", None)):
+            r = run_child(path, "memory", co)
+            sides[name].append(r)
+            print(f"round {k + 1} {name:4s}: {r['cpu_s']:.2f} s CPU "
+                  f"(reference {r['reference_ms']:.2f} ms a frame)", flush=True)
+    best = {n: min(rs, key=lambda r: r["cpu_s"]) for n, rs in sides.items()}
+    dur = float(best["this"]["log_s"])
+    print(f"\nbest of {repeat} rounds in turn, CPU s (x real time): base {base}, this checkout")
+    for g in GROUPS:
+        b, t = (best[n]["stages"].get(g, (0.0, 0.0))[1] for n in ("base", "this"))
+        print(f"  {g:12s} {b:7.2f} {t:7.2f}")
+    b, t = best["base"]["cpu_s"], best["this"]["cpu_s"]
+    print(f"  {'all':12s} {b:7.2f} {t:7.2f}   ({dur / b:.1f}x -> {dur / t:.1f}x real time; "
+          f"this / base = {t / b:.3f}; decisions {best['base']['decisions']} / "
+          f"{best['this']['decisions']})")
 
 
 def best_of(path: Path, mode: str, repeat: int) -> tuple[dict, float]:
@@ -135,7 +167,13 @@ def main() -> None:
                    "the demo's)")
     p.add_argument("--seconds", type=float, default=None,
                    help="simulated seconds (default: the demo's, 90)")
+    p.add_argument("--base", type=Path, default=None, metavar="CHECKOUT",
+                   help="instead: A/B in turn of the in-memory replay against another checkout "
+                   "of this project with its own .venv (e.g. a git worktree of an earlier "
+                   "commit), best of --repeat rounds per side, with the ratio")
     args = p.parse_args()
+    if args.base is not None and not (args.base / ".venv" / "bin" / "python").exists():
+        p.error(f"--base {args.base}: no .venv/bin/python there (run make install in it)")
     from hil.commands.demo import DEFAULT_DURATION_S, DEFAULT_SEED, DEFAULT_WORLD
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -154,6 +192,9 @@ def main() -> None:
                   f"{time.perf_counter() - t0:.1f} s (not part of the figures)")
         else:
             print(f"field log: {log} ({log.stat().st_size / 1e6:.1f} MB)")
+        if args.base is not None:
+            against(log.resolve(), args.base.resolve(), args.repeat)
+            return
         read, read_rss = best_of(log, "read", args.repeat)
         mem, mem_rss = best_of(log, "memory", args.repeat)
         via, via_rss = best_of(log, "file", args.repeat)
