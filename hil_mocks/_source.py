@@ -113,7 +113,7 @@ class RecordStream(Generic[T]):
             self._stream: MessageStream | None = read_messages(
                 [self.path], topics=self.topics, start_ns=start_ns, end_ns=end_ns)
         except LogError as exc:
-            raise ReplaySourceError(f"{self.path}: {exc}") from exc
+            raise ReplaySourceError.of(self.path, exc) from exc
         self._head: T | None = None
         self._has_head = False
         self.delivered = 0  #: items handed out by pop / iteration
@@ -129,7 +129,7 @@ class RecordStream(Generic[T]):
                 item = record if self._convert is None else self._convert(record)
             except LogError as exc:
                 self.close()
-                raise ReplaySourceError(f"{self.path}: {exc}") from exc
+                raise ReplaySourceError.of(self.path, exc) from exc
             except BaseException:
                 self.close()
                 raise

@@ -76,7 +76,7 @@ class McapFrameSource(FrameSource):
         try:
             self._stream = read_messages([self.path], topics=topics)
         except LogError as exc:
-            raise ReplaySourceError(f"{self.path}: {exc}") from exc
+            raise ReplaySourceError.of(self.path, exc) from exc
         self._records: Iterator[LogRecord] = iter(self._stream)
         self._next: LogRecord | None = None
         self._pacer: Pacer | None = None
@@ -94,7 +94,7 @@ class McapFrameSource(FrameSource):
             except StopIteration:
                 return None
             except LogError as exc:
-                raise ReplaySourceError(f"{self.path}: {exc}") from exc
+                raise ReplaySourceError.of(self.path, exc) from exc
             if record.topic != self.topic:
                 self._apply_calibration(record)
                 continue

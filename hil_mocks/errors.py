@@ -22,6 +22,12 @@ class ReplayConfigError(MockError, ValueError):
 class ReplaySourceError(MockError, OSError):
     """The log a replay backend reads is missing or holds nothing usable on the topic."""
 
+    @classmethod
+    def of(cls, path: object, exc: BaseException) -> ReplaySourceError:
+        """``path: reason``, without naming the path twice when the reason starts with it."""
+        text, where = str(exc), str(path)
+        return cls(text if text.startswith(where) else f"{where}: {text}")
+
 
 class SimConfigError(MockError, ValueError):
     """A simulator or fault-injection configuration is wrong (unknown key, bad value)."""

@@ -104,7 +104,7 @@ class PtzReplayPort:
             self._stream.close()
             return False
         except LogError as exc:
-            raise ReplaySourceError(f"{self.path}: {exc}") from exc
+            raise ReplaySourceError.of(self.path, exc) from exc
         chunk = record.decode()
         if not isinstance(chunk, SerialChunk):
             raise ReplaySourceError(f"{self.path}: {record.topic} carries {record.schema_name}")

@@ -110,8 +110,10 @@ def test_bad_replay_options(can_log: Path, tmp_path: Path) -> None:
     with pytest.raises(ReplaySourceError):
         can.Bus(interface="mcap", channel=str(tmp_path / "missing.mcap"))
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
-    with pytest.raises(ReplaySourceError):
+    with pytest.raises(ReplaySourceError) as err:
         can.Bus(interface="mcap", channel=str(tmp_path / "junk.mcap"))
+    # the path once, then the reason (it was "junk.mcap: junk.mcap: not an MCAP file")
+    assert str(err.value).count("junk.mcap") == 1 and "not an MCAP file" in str(err.value)
 
 
 def test_shutdown_unblocks_and_is_idempotent(can_log: Path) -> None:
