@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 from hil.config import ConfigFileError
 from hil.live_view import FoxgloveLiveView, open_live_view
-from hil.outputs import commit
+from hil.outputs import OutputError, commit
 
 
 class LoopSession(Protocol):
@@ -202,6 +202,16 @@ def _run_session(
                 elapsed = time.monotonic() - start
                 session.close()
                 final = progress(session, elapsed)
+    except OSError as exc:  # the disk is full, the output's file system went away, ...
+        if not started:  # failed while opening: nothing was recorded
+            part.unlink(missing_ok=True)
+            raise
+        if not part.exists():
+            raise
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise OutputError(f"{part}: the recording stopped ({reason}); what reached the disk is "
+                          f"kept: 'hil log recover {part} -o {out}' makes the complete file "
+                          "of it") from exc
     except BaseException:
         if not started:  # failed while opening: nothing was recorded
             part.unlink(missing_ok=True)

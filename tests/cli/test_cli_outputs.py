@@ -419,3 +419,53 @@ def test_clean_stale_keeps_live_and_foreign_directories(tmp_path: Path) -> None:
     assert rig.clean_stale(tmp_path) == 2
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == sorted([names["ours_alive"], names["foreign_ns"], names["not_a_rig"]])
+
+
+class _FillingSession:
+    """A live session whose writes fail as on a full disk from its third diagnostics on; it
+    has written ``OUT.part`` (a real recorder's file) before."""
+
+    def __init__(self, part: Path) -> None:
+        self.part = part
+        self.diagnostics = 0
+        self.closed = False
+
+    def __enter__(self) -> _FillingSession:
+        self.rec = Recorder(self.part, mode="offline")
+        self.rec.__enter__()
+        self.rec.write("/can/rx", CanFrame(0x101, b"\x01", dlc=1),
+                       log_time_ns=1)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def write_diagnostics(self) -> None:
+        self.diagnostics += 1
+        if self.diagnostics >= 3:
+            raise OSError(28, "No space left on device")
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.rec.close()
+
+
+def test_a_recording_stopped_by_a_full_disk_names_what_is_kept(tmp_path: Path) -> None:
+    """An OSError while recording (ENOSPC) ends the command with one line that names the
+    ``.part`` kept and the command that completes it; it was the bare '[Errno 28] No space
+    left on device'. The part is not removed and it recovers."""
+    from hil.commands._live import _run_session
+
+    out = tmp_path / "run.mcap"
+    part = tmp_path / "run.mcap.part"
+    with pytest.raises(OutputError) as err:
+        _run_session(lambda: _FillingSession(part), None, part, out, force=False,
+                     duration_s=5.0, diagnostics_interval_s=0.001, progress_interval_s=10.0,
+                     progress=lambda s, e: "", tick_s=None)
+    text = str(err.value)
+    assert "No space left on device" in text and f"hil log recover {part} -o {out}" in text
+    assert part.exists() and not out.exists()
+    assert main(["log", "recover", str(part), "-o", str(out)]) == 0
+    with read_messages([out]) as stream:
+        assert [r.topic for r in stream] == ["/can/rx"]
