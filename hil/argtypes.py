@@ -32,9 +32,9 @@ def int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
-def finite_float(*, above: float | None = None, at_least: float | None = None
-                 ) -> Callable[[str], float]:
-    """A finite float, optionally ``> above`` or ``>= at_least``."""
+def finite_float(*, above: float | None = None, at_least: float | None = None,
+                 at_most: float | None = None) -> Callable[[str], float]:
+    """A finite float, optionally ``> above`` or ``>= at_least``, and ``<= at_most``."""
 
     def parse(text: str) -> float:
         try:
@@ -47,6 +47,8 @@ def finite_float(*, above: float | None = None, at_least: float | None = None
             raise argparse.ArgumentTypeError(f"must be > {above:g}, got {value:g}")
         if at_least is not None and not value >= at_least:
             raise argparse.ArgumentTypeError(f"must be >= {at_least:g}, got {value:g}")
+        if at_most is not None and not value <= at_most:
+            raise argparse.ArgumentTypeError(f"must be <= {at_most:g}, got {value:g}")
         return value
 
     parse.__name__ = "number"

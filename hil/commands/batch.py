@@ -60,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        "(known, nn, jcbb, lsda; default lsda)")
         q.add_argument("--max-range-m", type=finite_float(above=0.0), default=None,
                        help="the sensor's range in m (as hil replay; default none)")
-        q.add_argument("--fov-deg", type=finite_float(above=0.0), default=None,
+        q.add_argument("--fov-deg", type=finite_float(above=0.0, at_most=360.0), default=None,
                        help="the sensor's field of view in degrees (as hil replay; default "
                        "360)")
         q.add_argument("--manage", action="store_true",

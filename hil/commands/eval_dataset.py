@@ -41,7 +41,7 @@ def register_dataset(evsub: argparse._SubParsersAction) -> None:  # type: ignore
                    help="a malformed line stops the evaluation (default: skipped, counted)")
     m.add_argument("--max-range-m", type=finite_float(above=0.0), default=None,
                    help="the sensor's range in m (as hil replay; default none)")
-    m.add_argument("--fov-deg", type=finite_float(above=0.0), default=None,
+    m.add_argument("--fov-deg", type=finite_float(above=0.0, at_most=360.0), default=None,
                    help="field of view in degrees (as hil replay; with --max-range-m)")
     m.add_argument("--manage", action="store_true", help="landmark management (as hil replay)")
     where = m.add_mutually_exclusive_group()

@@ -78,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--max-range-m", type=finite_float(above=0.0), default=None,
                    help="the sensor's range in m (default: no field of view: every map "
                    "landmark is predicted, and none is removed for not being seen)")
-    p.add_argument("--fov-deg", type=finite_float(above=0.0), default=360.0,
+    p.add_argument("--fov-deg", type=finite_float(above=0.0, at_most=360.0), default=360.0,
                    help="the sensor's field of view in degrees, centred ahead (default 360; "
                    "used with --max-range-m)")
     p.add_argument("--manage", action="store_true",

@@ -74,6 +74,8 @@ BAD_ARGS = [
      "no topic /typo in {mcap} (topics: /can/rx, /ptz/state)"),
     (["can", "decode", "{data}/" + HONDA, "--dbc", "{data}/" + DBC, "--limit", "-1"],
      "--limit: must be >= 0"),
+    (["replay", "{mcap}", "--fov-deg", "720", "-o", "{tmp}/o.mcap"], "--fov-deg: must be <= 360"),
+    (["replay", "{mcap}", "--fov-deg", "0", "-o", "{tmp}/o.mcap"], "--fov-deg: must be > 0"),
 ]
 
 
