@@ -12,7 +12,7 @@ then feeds those messages to one :class:`hil.pipeline.slam_stage.SlamStage` per 
 ``hil replay`` output of the log, and prints one JSON line: the CPU seconds of the feed loop and
 ``finish`` (best of ``--repeat`` in this process) and the stage's own split (``association``,
 ``ekf``, ``convert``, ``write``) of the best pass. ``--out DIR`` keeps each method's MCAP of the
-last pass as ``DIR/slam_<method>.mcap`` (for ``benchmarks/compare_slam_outputs.py``). The
+last pass as ``DIR/slam_<method>.mcap`` (for ``benchmarks/compare_outputs.py``). The
 decoded stages (JPEG, perception) are not part of the figures; the machine's speed moves, so
 compare trees by alternating runs (best of each side).
 """

@@ -1,7 +1,7 @@
 """Compare two MCAP outputs message by message (e.g. ``hil replay`` or ``hil perceive`` of the
 same log by two versions of the code): the same topics with the same counts, and per topic
-the same messages in order (log and publish times equal, every field equal, floats within a
-relative and absolute tolerance, ``/diagnostics`` JSON equal but for float timings).
+the same messages in order (log and publish times and schema equal, every field equal, floats
+within a relative and absolute tolerance, ``/diagnostics`` JSON equal but for float timings).
 
     .venv/bin/python benchmarks/compare_outputs.py A.mcap B.mcap [--tol 1e-9]
 
@@ -103,6 +103,8 @@ def compare(path_a: Path, path_b: Path, tol: float) -> bool:
             if (x.log_time_ns, x.publish_time_ns) != (y.log_time_ns, y.publish_time_ns):
                 problem = f"message {i}: times {x.log_time_ns}/{x.publish_time_ns} vs " \
                           f"{y.log_time_ns}/{y.publish_time_ns}"
+            elif x.schema_name != y.schema_name:
+                problem = f"message {i}: schema {x.schema_name} vs {y.schema_name}"
             elif x.data != y.data:
                 problem = _diff(_plain(x), _plain(y), tol, f"message {i}", worst)
         status = "OK" if problem is None else f"DIFFERS ({problem})"

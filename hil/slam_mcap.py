@@ -116,30 +116,13 @@ def ellipse_sphere(
     )
 
 
-def ellipse_spheres(xy: np.ndarray, covs: np.ndarray, color: Color,
-                    n_sigma: float = 2.0) -> list[SpherePrimitive]:
-    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2), with one
-    batched eigen-decomposition (the same numbers)."""
-    if len(xy) == 0:
-        return []
-    covs = np.asarray(covs, dtype=float)
-    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
-    vals = np.clip(vals, 1e-12, None)
-    out = []
-    for j in range(len(xy)):
-        angle = math.atan2(vecs[j, 1, 1], vecs[j, 0, 1])
-        major, minor = 2 * n_sigma * math.sqrt(vals[j, 1]), 2 * n_sigma * math.sqrt(vals[j, 0])
-        out.append(SpherePrimitive(pose=_pose(float(xy[j, 0]), float(xy[j, 1]), angle),
-                                   size=Vector3(x=major, y=minor, z=0.05), color=color))
-    return out
-
-
 def add_ellipse_spheres(spheres: RepeatedCompositeFieldContainer[SpherePrimitive],
                         xy: np.ndarray, covs: np.ndarray, color: Color,
                         n_sigma: float = 2.0) -> None:
-    """:func:`ellipse_spheres` appended to the repeated field ``spheres`` (a
-    ``SceneEntity.spheres``), each sphere filled in place: the same messages, without building
-    each one apart and copying it in (the map holds every landmark at 5 Hz)."""
+    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2), appended to
+    the repeated field ``spheres`` (a ``SceneEntity.spheres``): one batched eigen-decomposition,
+    each sphere filled in place, without building each one apart and copying it in (the map
+    holds every landmark at 5 Hz)."""
     if len(xy) == 0:
         return
     covs = np.asarray(covs, dtype=float)

@@ -1175,14 +1175,7 @@ class _Keep:
         return wanted
 
     def __call__(self, ch: ChannelInfo, log_time_ns: int) -> bool:
-        if not self._lo <= log_time_ns < self._hi:
-            return False
-        if self._topics is None:
-            return True
-        wanted = self._by_channel.get(ch.id)
-        if wanted is None:
-            wanted = self._by_channel[ch.id] = ch.topic in self._topics
-        return wanted
+        return self._lo <= log_time_ns < self._hi and self.wants(ch)
 
 
 @dataclass(slots=True)

@@ -179,10 +179,8 @@ def whitened_gain(
     (m, m) and ``P H'`` ``pht`` (n, m): ``(L, W1, y)`` with ``s = L L'``, ``W1 = P H' L^-T``
     and ``y = L^-1 nu``, so that the update is ``x += W1 y``, ``P -= W1 W1'`` and the NIS is
     ``y'y``. :class:`CovarianceError` ``not_pd`` if ``s`` is not positive definite."""
-    if not (type(s) is type(pht) is type(nu) is np.ndarray
-            and s.dtype == pht.dtype == nu.dtype == np.float64 and s.ndim == pht.ndim == 2
-            and nu.ndim == 1 and 0 < s.shape[0] == s.shape[1] == pht.shape[1] == nu.shape[0]
-            and np.isfinite(s).all() and np.isfinite(pht).all() and np.isfinite(nu).all()):
+    if not (_plain_system(s, nu) and type(pht) is np.ndarray and pht.dtype == np.float64
+            and pht.ndim == 2 and pht.shape[1] == s.shape[0] and np.isfinite(pht).all()):
         return _whitened_gain_scipy(s, pht, nu, not_pd)  # scipy's checks and errors
     # the LAPACK calls scipy.linalg.cholesky and solve_triangular make for these arrays (the
     # same numbers), without their wrappers' validation, which costs more than the work on a

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from slam._frozen import unchecked
 from slam.errors import CovarianceError, ModelError
 
 if TYPE_CHECKING:
@@ -119,15 +120,9 @@ class Scan:
         (m, 2) ``z`` of finite values, a (2, 2) or (m, 2, 2) symmetric positive definite
         ``noise_cov``, a tuple of m ints or None, an int stamp. Anything else must use the
         constructor."""
-        scan = object.__new__(cls)
-        set_ = object.__setattr__
-        set_(scan, "z", z)
-        set_(scan, "noise_cov", noise_cov)
-        set_(scan, "true_ids", true_ids)
-        set_(scan, "stamp_ns", stamp_ns)
-        set_(scan, "map_slots", None if map_slots is None
-             else np.asarray(map_slots, dtype=np.intp).reshape(-1))
-        return scan
+        return unchecked(cls, z=z, noise_cov=noise_cov, true_ids=true_ids, stamp_ns=stamp_ns,
+                         map_slots=None if map_slots is None
+                         else np.asarray(map_slots, dtype=np.intp).reshape(-1))
 
     @property
     def size(self) -> int:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from slam._frozen import unchecked
 from slam.association.base import check_measurements, check_noise_covariances, check_true_ids
 from slam.errors import StreamError
 from slam.linalg import semidefinite_problem
@@ -82,12 +83,8 @@ class MotionStep:
         (an int stamp, a finite float (k,) control, a finite symmetric positive semi-definite
         float (k, k) covariance): ``hil.stream.odometry_step`` at 100 Hz. Anything else must
         use the constructor."""
-        step = object.__new__(cls)
-        object.__setattr__(step, "stamp_ns", stamp_ns)
-        object.__setattr__(step, "control", control)
-        object.__setattr__(step, "control_cov", control_cov)
-        object.__setattr__(step, "dt_s", None)
-        return step
+        return unchecked(cls, stamp_ns=stamp_ns, control=control, control_cov=control_cov,
+                         dt_s=None)
 
 
 @dataclass(frozen=True)
@@ -143,16 +140,8 @@ class ObservationSet:
         symmetric positive definite matrices, a tuple of m ints or None, a tuple of m bools
         or None; no sensor or true pose): ``hil.stream.observation_set`` for every frame.
         Anything else must use the constructor."""
-        obs = object.__new__(cls)
-        set_ = object.__setattr__
-        set_(obs, "stamp_ns", stamp_ns)
-        set_(obs, "z", z)
-        set_(obs, "noise_cov", noise_cov)
-        set_(obs, "sensor_pose", None)
-        set_(obs, "true_ids", true_ids)
-        set_(obs, "moving", moving)
-        set_(obs, "true_pose", None)
-        return obs
+        return unchecked(cls, stamp_ns=stamp_ns, z=z, noise_cov=noise_cov, sensor_pose=None,
+                         true_ids=true_ids, moving=moving, true_pose=None)
 
     @property
     def size(self) -> int:

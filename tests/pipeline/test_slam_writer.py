@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
@@ -89,21 +90,46 @@ def test_the_true_pose_at_a_decision_is_associate_by_times_pick(
 _COORD = st.one_of(st.floats(-1e3, 1e3), st.sampled_from([0.0, -0.0, 1e-300]))
 
 
+def _spheres_built_apart(xy: np.ndarray, covs: np.ndarray, color: Any) -> list[Any]:
+    """The map's spheres as the writer built them before (one batched eigen-decomposition,
+    then each SpherePrimitive made apart): the reference of the in-place fill."""
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+    from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+    if len(xy) == 0:
+        return []
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    out = []
+    for j in range(len(xy)):
+        angle = math.atan2(vecs[j, 1, 1], vecs[j, 0, 1])
+        major, minor = 4.0 * math.sqrt(vals[j, 1]), 4.0 * math.sqrt(vals[j, 0])
+        pose = Pose(position=Vector3(x=float(xy[j, 0]), y=float(xy[j, 1]), z=0.0),
+                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(angle / 2),
+                                           w=math.cos(angle / 2)))
+        out.append(SpherePrimitive(pose=pose, size=Vector3(x=major, y=minor, z=0.05),
+                                   color=color))
+    return out
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
                           st.floats(0.0, 10.0)), max_size=8))
 def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
         rows: list[tuple[float, float, float, float, float]]) -> None:
-    """add_ellipse_spheres (each sphere filled inside the entity) writes the bytes of
-    ellipse_spheres' messages copied in, zeros and signed zeros included."""
+    """add_ellipse_spheres (each sphere filled inside the entity) writes the bytes of the
+    spheres built apart and copied in, as the writer did before, zeros and signed zeros
+    included."""
     from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 
-    from hil.slam_mcap import ESTIMATE_COLOR, add_ellipse_spheres, ellipse_spheres
+    from hil.slam_mcap import ESTIMATE_COLOR, add_ellipse_spheres
 
     xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
     covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
                      for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
-    built = SceneEntity(id="estimate", spheres=ellipse_spheres(xy, covs, ESTIMATE_COLOR))
+    built = SceneEntity(id="estimate", spheres=_spheres_built_apart(xy, covs, ESTIMATE_COLOR))
     filled = SceneEntity(id="estimate")
     add_ellipse_spheres(filled.spheres, xy, covs, ESTIMATE_COLOR)
     assert filled.SerializeToString() == built.SerializeToString()
