@@ -262,6 +262,13 @@ class RecordSession:
             with self._lock:
                 self.counts["diagnostics"] += 1
 
+    def check_output(self) -> None:
+        """Raise the recorder's first failed write (an OSError: a full disk, a removed drive):
+        nothing recorded after it would reach the log."""
+        rec = self.recorder
+        if rec is not None and rec.failure is not None:
+            raise rec.failure
+
     # -------------------------------------------------------------------------- close
     def _progress_marks(self) -> tuple[int, ...]:
         return tuple(drv.health().activity() for drv in self.devices.values())

@@ -160,6 +160,11 @@ class Recorder:
         self._listeners: list[MessageListener] = []
         #: exceptions raised by listeners (counted, never raised into ``write``)
         self.listener_errors = 0
+        #: the first failed chunk write or fsync of the flush thread (a full disk, a removed
+        #: drive), None while all went well: what the owner checks to stop recording
+        self.failure: OSError | None = None
+        #: failed chunk writes and fsyncs of the flush thread (the first is logged)
+        self.flush_errors = 0
         self._topic_schema: dict[str, str] = {}
         self._sequence: dict[str, int] = {}
         self.paths: list[Path] = []
@@ -340,14 +345,14 @@ class Recorder:
                 try:
                     writer.finish_chunk()
                 except OSError as exc:
-                    log.error("%s: cannot write chunk: %s", writer.path, exc)
+                    self._flush_failed(writer.path, "cannot write chunk", exc)
                 self._unsynced_since = None
                 durable = self._messages
             with self._io_lock:
                 try:
                     writer.sync()
                 except OSError as exc:
-                    log.error("%s: fsync failed: %s", writer.path, exc)
+                    self._flush_failed(writer.path, "fsync failed", exc)
             latency_s = (self._clock() - since) / 1e9
             with self._synced:
                 self._syncs += 1
@@ -362,6 +367,14 @@ class Recorder:
                     self._on_sync(SyncInfo(writer.path, durable, syncs, latency_s))
                 except Exception:  # a hook must not stop the flushing
                     log.exception("%s: on_sync hook failed", writer.path)
+
+    def _flush_failed(self, path: Path, what: str, exc: OSError) -> None:
+        """Count a failed write of the flush thread; the first is kept in :attr:`failure`
+        and logged (a full disk fails every flush after it: one line, not one a second)."""
+        self.flush_errors += 1
+        if self.failure is None:
+            self.failure = exc
+            log.error("%s: %s: %s", path, what, exc)
 
     def wait_for_syncs(self, count: int, timeout_s: float) -> bool:
         """Wait until ``count`` syncs have completed (live mode); False after ``timeout_s``."""

@@ -61,7 +61,10 @@ def session_loop(
     """Until ``duration_s`` (None: until interrupted): ``tick()`` every pass (at most
     ``tick_s`` apart) when given, ``on_progress(elapsed_s)`` every ``progress_interval_s`` from
     the start, ``session.write_diagnostics()`` every ``diagnostics_interval_s`` after it, each
-    on its own fixed-rate schedule (a late tick does not shift the next ones)."""
+    on its own fixed-rate schedule (a late tick does not shift the next ones). A session with
+    a ``check_output()`` has it called every pass: it raises (OSError) when the output can no
+    longer be written, which ends the loop at once rather than at the end of the duration."""
+    check = getattr(session, "check_output", None)
     start = monotonic()
     next_progress = start
     next_diag = start + diagnostics_interval_s
@@ -70,6 +73,8 @@ def session_loop(
         now = monotonic()
         if end is not None and now >= end:
             return
+        if check is not None:
+            check()
         if tick is not None:
             tick()
         if now >= next_progress:

@@ -469,3 +469,33 @@ def test_a_recording_stopped_by_a_full_disk_names_what_is_kept(tmp_path: Path) -
     assert main(["log", "recover", str(part), "-o", str(out)]) == 0
     with read_messages([out]) as stream:
         assert [r.topic for r in stream] == ["/can/rx"]
+
+
+def test_hil_record_stops_at_the_first_failed_flush(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The disk fills during ``hil record`` (chunk writes fail from the 3rd on): the command
+    stops then, with one ERROR line and the one-line message naming the ``.part``; it kept
+    recording (and logging an ERROR a second) to the end of the duration before."""
+    from logs.mcap_writer import McapFileWriter
+
+    real = McapFileWriter.finish_chunk
+    calls = {"n": 0}
+
+    def filling(self: McapFileWriter) -> None:
+        calls["n"] += 1
+        if calls["n"] >= 3:
+            raise OSError(28, "No space left on device")
+        real(self)
+
+    monkeypatch.setattr(McapFileWriter, "finish_chunk", filling)
+    out = tmp_path / "rec.mcap"
+    start = time.monotonic()
+    rc = main(["record", "-o", str(out), "--duration", "30"])
+    took = time.monotonic() - start
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert took < 20.0  # a flush every 0.5 s: stopped within a second or two, not at 30 s
+    assert caplog.text.count("cannot write chunk") == 1
+    assert f"{out}.part: the recording stopped (No space left on device)" in err
+    assert not out.exists() and Path(f"{out}.part").exists()

@@ -343,3 +343,29 @@ def test_write_encoded_copies_a_record_through_unchanged(tmp_path: Path) -> None
     with open(dst, "rb") as f:
         (_, channel, message), = list(make_reader(f).iter_messages())
     assert channel.topic == "/ptz/state" and message.data == r.data
+
+
+def test_a_failing_flush_is_kept_once_and_logged_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    """A full disk fails every flush after the first: the recorder keeps the first OSError in
+    ``failure`` (what the live loop checks to stop), counts each one and logs one line, not
+    one per flush (a full-disk ``hil record`` printed an ERROR a second until its end)."""
+    clock = SteppedClock()
+
+    def full(self: McapFileWriter) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(McapFileWriter, "finish_chunk", full)
+    rec = Recorder(tmp_path / "full.mcap", flush_interval_s=0.4, monotonic_ns=clock)
+    try:
+        assert rec.failure is None and rec.flush_errors == 0
+        for k in range(3):
+            rec.write("/ptz/state", PtzState(k), log_time_ns=T0 + k)
+            clock.advance(0.2)
+            assert rec.wait_for_syncs(k + 1, timeout_s=30.0)
+        assert isinstance(rec.failure, OSError) and rec.failure.errno == 28
+        assert rec.flush_errors == 3
+        assert caplog.text.count("cannot write chunk") == 1
+    finally:
+        monkeypatch.undo()
+        rec.close()

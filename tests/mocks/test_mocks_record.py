@@ -370,3 +370,30 @@ def test_record_bridges_an_encoder_outage_and_marks_it(tmp_path: Path, can_backe
     enc = _last_diagnostics(out)["encoders"]
     assert (enc["outages"], enc["bridged_outages"], enc["resyncs"]) == (1, 1, 0)
     assert enc["fatal_errors"] == (1 if can_backend == "sim:slcan" else 0)
+
+
+class _FailsAfter(_DiagCounter):
+    """A session whose output fails (``check_output`` raises) from its ``n``-th check on."""
+
+    def __init__(self, clock: _FakeTime, n: int) -> None:
+        super().__init__(clock)
+        self.checks = 0
+        self.n = n
+
+    def check_output(self) -> None:
+        self.checks += 1
+        if self.checks >= self.n:
+            raise OSError(28, "No space left on device")
+
+
+def test_record_loop_stops_at_the_first_failed_output_check() -> None:
+    """The loop calls ``check_output`` every pass and ends with its OSError at once, not at
+    the end of the duration (a full disk recorded nothing for the rest of it)."""
+    clock = _FakeTime()
+    session = _FailsAfter(clock, 4)
+    with pytest.raises(OSError, match="No space left"):
+        session_loop(session, 60.0, diagnostics_interval_s=1.0,  # type: ignore[arg-type]
+                     progress_interval_s=10.0, on_progress=lambda e: None,
+                     monotonic=clock.monotonic, sleep=clock.sleep)
+    assert session.checks == 4
+    assert clock.t - 100.0 == pytest.approx(3.0)  # passes at 0, 1, 2, 3 s: stopped at 3 s
