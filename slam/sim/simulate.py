@@ -89,6 +89,9 @@ def drive_route(
         controls.append((vehicle.speed_mps, steer))
         if len(controls) > MAX_CONTROL_STEPS:
             raise ModelError(f"route not finished after {MAX_CONTROL_STEPS} control steps")
+    if not controls:  # no step, no observation: a run would score nothing (NEES nan)
+        raise ModelError(f"the route ends where it starts: every waypoint is within "
+                         f"at_waypoint_m = {vehicle.at_waypoint_m:g} m of the start pose")
     return Route(
         poses=np.asarray(poses), controls=np.asarray(controls).reshape(-1, 2), waypoints=wps
     )

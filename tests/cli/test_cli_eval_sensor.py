@@ -53,3 +53,17 @@ def test_a_camera_run_reports_per_scan_and_windowed(tmp_path: Path) -> None:
     assert cam["lsda+window"]["decisions"] < cam["lsda"]["decisions"]
     assert cam["lsda+window"]["own_method_fraction"] >= 0.95
     assert cam["lsda"]["observations"] == cam["lsda+window"]["observations"]
+
+
+def test_a_route_that_goes_nowhere_is_one_line_exit_2(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A waypoint file whose only waypoint is within reach of the start pose: no scan; the
+    run scored nothing (NEES nan) with exit 0 before. Nothing is written."""
+    wp = tmp_path / "wp.csv"
+    wp.write_text("x,y\n0.3,0.2\n")
+    code = main(["eval", "paper", "--runs", "1", "--noise", "low", "--methods", "known",
+                 "--workers", "0", "--waypoints", str(wp), "-o", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the route ends where it starts" in err[0]
+    assert not (tmp_path / "o").exists()

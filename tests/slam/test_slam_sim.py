@@ -122,6 +122,14 @@ def test_route_follows_waypoints_within_limits() -> None:
         drive_route(np.zeros((0, 2)))
 
 
+def test_a_route_that_ends_where_it_starts_is_refused() -> None:
+    """A single waypoint within ``at_waypoint_m`` of the start: no control step, no scan; a
+    run of it scored nothing (NEES nan) and exited 0. Now a ModelError naming the reach."""
+    with pytest.raises(ModelError, match="ends where it starts.*1 m"):
+        drive_route(np.array([[0.3, 0.2]]))
+    assert drive_route(np.array([[1.2, 0.0]])).controls.shape[0] >= 1  # just out of reach
+
+
 def _default_world():
     route = drive_route(BAILEY_WAYPOINTS)
     lm = generate_map(
