@@ -8,13 +8,16 @@
    that is not writable is refused too. Every refusal is an :class:`OutputError`: one line at
    the CLI, exit 2.
 2. **Written under a temporary name, renamed on success** (:func:`atomic_output`,
-   :class:`StagedFiles`): the data goes to ``.NAME.<pid>-<random>.tmp<suffix>`` in the output's
+   :class:`StagedFiles`): the data goes to ``.NAME.<owner>-<random>.tmp<suffix>`` in the output's
    own directory (same file system, so the rename is atomic; the format suffix is kept for
    writers that choose the format by suffix, such as python-can's). When the command succeeds
    the file is renamed to NAME; when it fails, is interrupted or is stopped by a signal, the
    temporary file is removed. So NAME is either absent, the old file, or the complete new one:
    never half written. Without ``--force`` the rename never replaces a file that appeared
-   while the command ran (hard link + unlink, not ``os.replace``).
+   while the command ran (hard link + unlink, not ``os.replace``). ``<owner>`` names the
+   process (:mod:`hil_base.owner`): a SIGKILL leaves the temporary file, and the next command
+   writing NAME removes it once that process is gone (never one of a running process, nor
+   one made on another host or in another pid namespace).
 3. **Live recordings** (``hil record``) are the one variation: a recording must survive a
    SIGKILL or a power cut, so its temporary name is visible, ``NAME.part``
    (:func:`part_path`), written with the recorder's periodic fsync. A clean end (duration
@@ -30,14 +33,20 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import os
+import re
 import secrets
 import shutil
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
 
+from hil_base.owner import owner_tag, tag_owner_gone
+
 FORCE_HELP = "replace existing output files (an output is never allowed to be an input)"
+_STAGING = re.compile(r"^\.hil-staging\.([0-9a-f]{8})-(\d+)-(\d+)-[0-9a-f]{8}$")
+log = logging.getLogger(__name__)
 
 
 class OutputError(ValueError):
@@ -71,9 +80,45 @@ def _format_suffix(path: Path) -> str:
 
 
 def temp_path(path: str | os.PathLike[str]) -> Path:
-    """A fresh hidden name next to ``path`` that keeps its format suffix."""
+    """A fresh hidden name next to ``path`` that keeps its format suffix:
+    ``.NAME.<owner>-<random>.tmp<suffix>`` (``<owner>``: :func:`hil_base.owner.owner_tag`).
+    The temporary files of ``path`` that a killed process left are removed first
+    (:func:`remove_stale_temps`)."""
     p = Path(path)
-    return p.with_name(f".{p.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp{_format_suffix(p)}")
+    remove_stale_temps(p)
+    return p.with_name(f".{p.name}.{owner_tag()}-{secrets.token_hex(4)}.tmp{_format_suffix(p)}")
+
+
+def _stale(directory: Path, pattern: re.Pattern[str]) -> list[Path]:
+    """The entries of ``directory`` whose name matches ``pattern`` (groups: an owner tag's
+    host, pid and start) and whose owner process is gone."""
+    try:
+        entries = list(directory.iterdir())
+    except OSError:  # not there yet, not readable: nothing to clean
+        return []
+    out = []
+    for entry in entries:
+        m = pattern.match(entry.name)
+        if m is not None and tag_owner_gone(*m.groups()):
+            out.append(entry)
+    return out
+
+
+def remove_stale_temps(path: str | os.PathLike[str]) -> int:
+    """Remove the temporary files of ``path`` (:func:`temp_path` names) whose process was
+    killed before it could remove them (a SIGKILL, a power cut); how many. Those of a process
+    still running, or made on another host or in another pid namespace, are kept."""
+    p = Path(path)
+    pattern = re.compile(rf"^\.{re.escape(p.name)}\.([0-9a-f]{{8}})-(\d+)-(\d+)-[0-9a-f]{{8}}"
+                         rf"\.tmp{re.escape(_format_suffix(p))}$")
+    removed = 0
+    for entry in _stale(p.parent, pattern):
+        with contextlib.suppress(OSError):
+            entry.unlink()
+            removed += 1
+    if removed:
+        log.info("%s: removed %d temporary file(s) of killed runs", p, removed)
+    return removed
 
 
 def _existing_ancestor(path: Path) -> Path:
@@ -277,7 +322,9 @@ def staged_directory(
         raise OutputError(f"{d}: exists and is not a directory (an output directory is needed)")
     srcs = list(inputs)
     created = _make_dirs(d)
-    stage = d / f".hil-staging.{os.getpid()}-{secrets.token_hex(4)}"
+    for entry in _stale(d, _STAGING):  # of killed runs
+        shutil.rmtree(entry, ignore_errors=True)
+    stage = d / f".hil-staging.{owner_tag()}-{secrets.token_hex(4)}"
     try:
         stage.mkdir()
         yield stage

@@ -5,7 +5,8 @@ Standard library only, imports no other package of the project (tests/test_layer
 - :mod:`hil_base.clock`: ``Clock`` protocol, ``SystemClock``, ``ManualClock``;
 - :mod:`hil_base.taps`: ``Direction``, the ``Tap`` protocol transports call for every raw CAN
   frame or serial chunk, and ``CanMessageLike`` (what a tap reads from a frame);
-- :mod:`hil_base.ratelimit`: ``RateLimitedLog``, one log line per key and interval.
+- :mod:`hil_base.ratelimit`: ``RateLimitedLog``, one log line per key and interval;
+- :mod:`hil_base.owner`: a process's tag for its temporary names, and whether it is gone.
 
 See docs/architecture.md ("The bottom layer").
 """

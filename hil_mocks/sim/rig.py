@@ -32,6 +32,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
+from hil_base.owner import owner_alive, pid_namespace, start_time
 from hil_mocks.errors import SimConfigError
 from hil_mocks.faults import FaultConfig, FaultInjector
 from hil_mocks.motion import DiffDriveParams, RobotMotion
@@ -86,43 +87,14 @@ def runtime_dir() -> Path:
     return base
 
 
-def _start_time(pid: int) -> int:
-    """The process's start time in clock ticks since boot (/proc), 0 where unknown."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return 0
-    fields = text[text.rindex(")") + 2:].split()
-    return int(fields[19])  # field 22 of proc(5); the first two are before the split
-
-
-def _pid_namespace() -> int:
-    """The inode of this process's pid namespace (0 where unknown): pids mean something only
-    inside their namespace, so directories made in another one are never judged stale."""
-    try:
-        return os.stat("/proc/self/ns/pid").st_ino
-    except OSError:
-        return 0
-
-
-def _owner_alive(pid: int, start: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return start == 0 or _start_time(pid) in (0, start)  # a reused pid is another process
-
-
 def clean_stale(base: Path | None = None) -> int:
     """Remove the rig directories under ``base`` whose owner process is gone; how many."""
     base = runtime_dir() if base is None else base
     removed = 0
-    ns = _pid_namespace()
+    ns = pid_namespace()
     for entry in base.iterdir():
         m = _RIG_DIR.match(entry.name)
-        if m is None or int(m.group(1)) != ns or _owner_alive(int(m.group(2)), int(m.group(3))):
+        if m is None or int(m.group(1)) != ns or owner_alive(int(m.group(2)), int(m.group(3))):
             continue
         shutil.rmtree(entry, ignore_errors=True)  # pty links are removed, not followed
         removed += not entry.exists()
@@ -136,7 +108,7 @@ def make_rig_dir() -> Path:
     base = runtime_dir()
     clean_stale(base)
     pid = os.getpid()
-    path = base / f"sim-{_pid_namespace()}-{pid}-{_start_time(pid)}-{secrets.token_hex(4)}"
+    path = base / f"sim-{pid_namespace()}-{pid}-{start_time(pid)}-{secrets.token_hex(4)}"
     path.mkdir(mode=0o700)
     return path
 

@@ -16,6 +16,7 @@ import pytest
 
 from hil.cli import main
 from hil.outputs import OutputError, StagedFiles, atomic_output, check_output, same_file
+from hil_base.owner import pid_namespace, start_time
 from logs import Recorder, read_messages
 from logs.schemas import CanFrame
 
@@ -401,14 +402,14 @@ def test_help_documents_force() -> None:
 def test_clean_stale_keeps_live_and_foreign_directories(tmp_path: Path) -> None:
     from hil_mocks.sim import rig
 
-    ns = rig._pid_namespace()
+    ns = pid_namespace()
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True, check=True)
     dead_pid = int(dead.stdout)  # exited: no process has this pid now (until reused)
     me = os.getpid()
     names = {
         "ours_dead": f"sim-{ns}-{dead_pid}-0-aa",
-        "ours_alive": f"sim-{ns}-{me}-{rig._start_time(me)}-bb",
+        "ours_alive": f"sim-{ns}-{me}-{start_time(me)}-bb",
         "ours_reused_pid": f"sim-{ns}-{me}-1-cc",  # same pid, another start time
         "foreign_ns": f"sim-{ns + 1}-{dead_pid}-0-dd",
         "not_a_rig": "notes",
@@ -499,3 +500,55 @@ def test_hil_record_stops_at_the_first_failed_flush(
     assert caplog.text.count("cannot write chunk") == 1
     assert f"{out}.part: the recording stopped (No space left on device)" in err
     assert not out.exists() and Path(f"{out}.part").exists()
+
+
+def test_stale_temporary_files_of_killed_runs_are_removed(tmp_path: Path) -> None:
+    """``temp_path`` removes the temporaries of the same output left by dead processes, and
+    keeps a running process's, another host's (or pid namespace's) and other outputs'."""
+    from hil.outputs import remove_stale_temps, temp_path
+    from hil_base.owner import host_tag
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    dead_pid = int(dead.stdout)
+    me = os.getpid()
+    here = host_tag()
+    out = tmp_path / "o.mcap"
+    names = {
+        "dead": f".o.mcap.{here}-{dead_pid}-0-0123abcd.tmp.mcap",
+        "reused": f".o.mcap.{here}-{me}-1-0123abce.tmp.mcap",  # our pid, another start: gone
+        "alive": f".o.mcap.{here}-{me}-{start_time(me)}-0123abcf.tmp.mcap",
+        "other_host": f".o.mcap.{'0' * 8 if here != '0' * 8 else '1' * 8}-{dead_pid}-0-"
+                      "0123abd0.tmp.mcap",
+        "other_output": f".p.mcap.{here}-{dead_pid}-0-0123abd1.tmp.mcap",
+        "old_format": f".o.mcap.{dead_pid}-0123abd2.tmp.mcap",
+    }
+    for name in names.values():
+        (tmp_path / name).write_bytes(b"x")
+    fresh = temp_path(out)
+    assert fresh.name.startswith(f".o.mcap.{here}-{me}-{start_time(me)}-")
+    left = {p.name for p in tmp_path.iterdir()}
+    assert left == {names[k] for k in ("alive", "other_host", "other_output", "old_format")}
+    assert remove_stale_temps(out) == 0
+
+
+def test_a_killed_offline_command_leaves_a_temporary_the_next_run_removes(
+        tmp_path: Path) -> None:
+    """SIGKILL of ``hil eval run`` while it writes: its hidden temporary stays (nothing can
+    run at a SIGKILL); the next run writing the same output removes it and succeeds."""
+    out = tmp_path / "run.mcap"
+    proc = subprocess.Popen([*HIL, "eval", "run", "-o", str(out)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not any(".tmp" in p.name for p in tmp_path.iterdir()):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    left = [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]
+    assert left and not out.exists()
+    assert main(["eval", "run", "--waypoints", "2", "-o", str(out)]) == 0
+    assert out.exists()
+    assert not [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]
