@@ -62,10 +62,82 @@ def _suffix(path: Path) -> str:
 
 @dataclass
 class ReadStats:
-    """What :func:`read_log` read: frames, and lines python-can skipped with a warning."""
+    """What :func:`read_log` read: frames, lines python-can skipped with a warning, and how the
+    times of an ``.asc`` log were set (``times``: a note, empty for other formats)."""
 
     frames: int = 0
     skipped: list[str] = field(default_factory=list)
+    times: str = ""
+
+
+#: ASC header month names (English, and the German ones Vector's tools also write)
+_ASC_MONTHS = {name: k for k, names in enumerate(
+    (("jan",), ("feb",), ("mar", "mär"), ("apr",), ("may", "mai"), ("jun",), ("jul",),
+     ("aug",), ("sep",), ("oct", "okt"), ("nov",), ("dec", "dez")), start=1) for name in names}
+
+
+def asc_datetime(text: str, zone: str = "UTC") -> float | None:
+    """The Unix time of an ASC header date (``date``/``Begin Triggerblock``, weekday already
+    removed: ``Dec 15 10:40:00.500 am 2026``, ``Dez 15 22:40:00 2026``) read as a wall time
+    in ``zone`` (an IANA name); None when it is not such a date."""
+    import datetime as dt
+    from zoneinfo import ZoneInfo
+
+    parts = text.split()
+    if len(parts) not in (4, 5) or parts[0].lower() not in _ASC_MONTHS:
+        return None
+    month = _ASC_MONTHS[parts[0].lower()]
+    clock, ampm = parts[2], parts[3].lower() if len(parts) == 5 else None
+    if ampm is not None and ampm not in ("am", "pm"):
+        return None
+    try:
+        day, year = int(parts[1]), int(parts[-1])
+        hms, _, frac = clock.partition(".")
+        h, m, sec = (int(v) for v in hms.split(":"))
+        micro = int((frac + "000000")[:6]) if frac else 0
+        if ampm is not None:
+            if not 1 <= h <= 12:
+                return None
+            h = h % 12 + (12 if ampm == "pm" else 0)
+        wall = dt.datetime(year, month, day, h, m, sec, micro, tzinfo=ZoneInfo(zone))
+    except ValueError:
+        return None
+    return wall.timestamp()
+
+
+class _ZonedAscReader(can.ASCReader):
+    """python-can's ASC reader with absolute times: its header and trigger-block dates read
+    in a named time zone (python-can reads them in the machine's local zone, so the same file
+    gave other times on another machine), and a date it cannot read taken as 0 (times from
+    0 s) with a note instead of an error."""
+
+    def __init__(self, file: Any, zone: str, stats: ReadStats) -> None:
+        self._zone = zone
+        self._stats = stats
+        super().__init__(file, relative_timestamp=False)
+
+    def _datetime_to_timestamp(self, datetime_string: str) -> float:  # type: ignore[override]
+        t = asc_datetime(datetime_string, self._zone)
+        if t is None:
+            self._stats.times = (f"its date {datetime_string!r} is not readable: times from "
+                                 "0 s (relative)")
+            return 0.0
+        if not self._stats.times:
+            self._stats.times = f"times from its date {datetime_string!r} read as {self._zone}"
+        return t
+
+
+def check_zone(zone: str) -> str:
+    """``zone`` if it names an IANA time zone (``UTC``, ``Europe/Berlin``); else
+    :class:`CanLogFormatError`."""
+    from zoneinfo import ZoneInfo
+
+    try:
+        ZoneInfo(zone)
+    except (ValueError, KeyError, OSError) as exc:  # ZoneInfoNotFoundError is a KeyError
+        raise CanLogFormatError(f"--tz {zone}: not a time zone (an IANA name such as UTC or "
+                                "Europe/Berlin)") from exc
+    return zone
 
 
 class _CollectWarnings(logging.Handler):
@@ -108,9 +180,14 @@ def _header_only(path: Path, suffix: str) -> bool:
         return False
 
 
-def read_log(path: str | os.PathLike[str], stats: ReadStats | None = None
-             ) -> Iterator[can.Message]:
+def read_log(path: str | os.PathLike[str], stats: ReadStats | None = None, *,
+             tz: str = "UTC") -> Iterator[can.Message]:
     """Every frame of a CAN log in file order; typed errors for a missing, bad or empty file.
+
+    An ``.asc`` log's times are absolute: its ``date`` / ``Begin Triggerblock`` wall time read
+    in the zone ``tz`` (default UTC, as python-can reads ``.blf`` and ``.trc`` start times),
+    plus each frame's offset; ``stats.times`` says how (python-can's own reader gives times
+    from 0 s, i.e. 1970, or with ``relative_timestamp=False`` the machine's local zone).
 
     Any exception of python-can's reader on the file's content is a
     :class:`CanLogFormatError` (the readers raise ``ValueError``, ``struct.error``,
@@ -127,8 +204,18 @@ def read_log(path: str | os.PathLike[str], stats: ReadStats | None = None
             raise EmptyCanLogError(f"{p}: empty file, no CAN frames")
         raise CanLogFormatError(f"{p}: empty file, not a {fmt} log (no header)")
     with _can_warnings(st.skipped):
+        reader: Any
         try:
-            reader = can.LogReader(p)
+            if fmt.removesuffix(".gz") == ".asc":
+                import gzip
+
+                # the reader owns the file: ``with reader`` below closes it
+                fh = (gzip.open(p, "rt", encoding="utf-8", errors="replace")  # noqa: SIM115
+                      if fmt.endswith(".gz")
+                      else p.open(encoding="utf-8", errors="replace"))  # noqa: SIM115
+                reader = _ZonedAscReader(fh, check_zone(tz), st)
+            else:
+                reader = can.LogReader(p)
         except ValueError as exc:
             if "unknown" in str(exc).lower() or "no read support" in str(exc).lower():
                 raise CanLogFormatError(f"{p}: unknown CAN log format {fmt!r}") from exc
@@ -146,6 +233,8 @@ def read_log(path: str | os.PathLike[str], stats: ReadStats | None = None
                 raise
             except Exception as exc:
                 raise CanLogFormatError(f"{p}: cannot read as {fmt}: {_reason(exc)}") from exc
+    if fmt.removesuffix(".gz") == ".asc" and not st.times:
+        st.times = "no date in its header: times from 0 s (relative)"
     if st.frames == 0:
         if fmt.removesuffix(".gz") in TEXT_HEADERS and not _header_only(p, fmt):
             skipped = f" ({len(st.skipped)} lines skipped by python-can)" if st.skipped else ""
@@ -320,7 +409,7 @@ def check_output_format(path: str | os.PathLike[str]) -> None:
 
 
 def convert_log(src: str | os.PathLike[str], dst: str | os.PathLike[str],
-                stats: ReadStats | None = None) -> ConvertReport:
+                stats: ReadStats | None = None, *, tz: str = "UTC") -> ConvertReport:
     """Copy every frame of ``src`` into ``dst`` (formats chosen by suffix).
 
     Refuses ``dst`` when it is ``src`` (the same file: hard links and symlinks count); input
@@ -331,7 +420,7 @@ def convert_log(src: str | os.PathLike[str], dst: str | os.PathLike[str],
     if _same_file(s, d):
         raise CanLogFormatError(f"{d}: output is the input file {s}; refusing to overwrite it")
     st = stats if stats is not None else ReadStats()
-    frames = read_log(s, st)
+    frames = read_log(s, st, tz=tz)
     first = next(frames)  # input errors, or EmptyCanLogError, before creating the output
     try:
         if d.suffix.lower() == ".mcap":  # a file conversion is offline: same input, same bytes

@@ -14,6 +14,9 @@ import sys
 from hil.argtypes import non_negative_int
 from hil.outputs import add_force_argument, atomic_output, check_output
 
+TZ_HELP = ("time zone of an .asc log's header date (IANA name; default UTC, as python-can "
+           "reads .blf and .trc start times)")
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("can", help="decode and convert CAN logs (python-can formats, .mcap)")
@@ -31,32 +34,37 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     d.add_argument("--json", action="store_true", help="one JSON object per line")
     d.add_argument("--limit", type=non_negative_int, default=None, metavar="N",
                    help="print at most N decoded frames (the summary still counts all)")
+    d.add_argument("--tz", default="UTC", metavar="ZONE", help=TZ_HELP)
     d.set_defaults(func=run_decode)
 
     c = can_sub.add_parser("convert", help="convert a CAN log between formats (.mcap too)")
     c.add_argument("input", help="input log")
     c.add_argument("output", help="output log (format from the suffix)")
+    c.add_argument("--tz", default="UTC", metavar="ZONE", help=TZ_HELP)
     add_force_argument(c)
     c.set_defaults(func=run_convert)
 
 
-def _skipped_note(skipped: list[str]) -> str:
+def _skipped_note(skipped: list[str], times: str = "") -> str:
+    note = f"; {times}" if times else ""
     if not skipped:
-        return ""
-    return f"; python-can skipped {len(skipped)} unreadable lines (first: {skipped[0]})"
+        return note
+    return note + f"; python-can skipped {len(skipped)} unreadable lines (first: {skipped[0]})"
 
 
 def run_decode(args: argparse.Namespace) -> int:
     from hil_mocks import can_tools
     from hil_mocks.errors import EmptyCanLogError
 
+    can_tools.check_zone(args.tz)
     db = can_tools.load_dbc(args.dbc)
     only = can_tools.select_messages(db, args.messages)
     report = can_tools.DecodeReport()
     stats = can_tools.ReadStats()
     shown = 0
     empty: EmptyCanLogError | None = None
-    frames = can_tools.decode_frames(can_tools.read_log(args.log, stats), db, only, report)
+    frames = can_tools.decode_frames(can_tools.read_log(args.log, stats, tz=args.tz), db,
+                                     only, report)
     try:
         for frame in frames:
             if args.limit is not None and shown >= args.limit:
@@ -76,7 +84,7 @@ def run_decode(args: argparse.Namespace) -> int:
     summary = (f"hil can decode: {report.frames} frames, {report.decoded} decoded, "
                f"{report.filtered_out} filtered out, {unknown} not in the DBC "
                f"({len(report.unknown_id)} ids), {bad} undecodable"
-               + _skipped_note(stats.skipped))
+               + _skipped_note(stats.skipped, stats.times))
     sys.stdout.flush()
     if empty is not None:
         print(f"hil can decode: warning: {empty}", file=sys.stderr)
@@ -92,15 +100,16 @@ def run_convert(args: argparse.Namespace) -> int:
 
     check_output(args.output, force=args.force, inputs=[args.input])
     can_tools.check_output_format(args.output)
+    can_tools.check_zone(args.tz)
     stats = can_tools.ReadStats()
     try:
         with atomic_output(args.output, force=args.force, inputs=[args.input]) as tmp:
-            report = can_tools.convert_log(args.input, tmp, stats)
+            report = can_tools.convert_log(args.input, tmp, stats, tz=args.tz)
     except EmptyCanLogError as exc:
         print(f"hil can convert: warning: {exc}; {args.output} not written", file=sys.stderr)
         return 0
     print(f"hil can convert: {args.input} -> {args.output}: {report.frames_in} frames read, "
-          f"{report.frames_out} written" + _skipped_note(stats.skipped))
+          f"{report.frames_out} written" + _skipped_note(stats.skipped, stats.times))
     if report.not_written:
         why = ", ".join(f"{n} ({reason})" for reason, n in report.not_written.most_common())
         print(f"hil can convert: warning: {sum(report.not_written.values())} frames not "

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import itertools
 import json
+from datetime import UTC, datetime
 from pathlib import Path
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.cli import main
+from hil_mocks.can_tools import asc_datetime
 
 from ..conftest import SimCanLog
 
@@ -164,3 +168,79 @@ def test_convert_counts_frames_the_output_format_cannot_hold(
     assert main(["can", "convert", str(log), str(tmp_path / "mixed.asc")]) == 0
     cap = capsys.readouterr()
     assert "5 frames read, 5 written\n" in cap.out and cap.err == ""
+
+
+# -- .asc times: absolute, from the header's date in a named zone -------------------------
+_WALLS = st.datetimes(min_value=datetime(1980, 1, 1), max_value=datetime(2100, 12, 31))
+
+
+@settings(max_examples=300, deadline=None)
+@given(wall=_WALLS, twelve=st.booleans())
+def test_asc_dates_read_back_as_written(wall: datetime, twelve: bool) -> None:
+    """The header dates python-can's writer makes (24 h, ms) and Vector's 12 h am/pm form,
+    weekday removed as python-can's reader does, give the wall time back in UTC."""
+    wall = wall.replace(microsecond=wall.microsecond // 1000 * 1000)
+    ms = f"{wall.microsecond // 1000:03d}"
+    text = (wall.strftime(f"%b %d %I:%M:%S.{ms} %p %Y") if twelve
+            else wall.strftime(f"%b %d %H:%M:%S.{ms} %Y"))
+    assert asc_datetime(text) == wall.replace(tzinfo=UTC).timestamp()
+
+
+def test_asc_dates_in_other_forms() -> None:
+    utc = datetime(2026, 12, 15, 22, 40, tzinfo=UTC).timestamp()
+    assert asc_datetime("Dez 15 10:40:00 pm 2026") == utc  # German month, no fraction
+    assert asc_datetime("Dec 15 22:40:00 2026", "Europe/Berlin") == utc - 3600
+    assert asc_datetime("Jul 1 12:00:00 2026", "Europe/Berlin") == datetime(
+        2026, 7, 1, 10, tzinfo=UTC).timestamp()  # summer time: UTC + 2
+    for bad in ("", "Foo 15 10:40:00 2026", "Dec 32 10:40:00 2026", "Dec 15 13:00:00 pm 2026",
+                "Dec 15 10:40 2026", "Dec 15 10:40:00 xm 2026"):
+        assert asc_datetime(bad) is None, bad
+
+
+def test_convert_asc_times_from_the_header_in_its_zone(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """python-can's ASC writer, run in Tokyo's zone, writes wall times of that zone; converted
+    with ``--tz Asia/Tokyo`` the frames keep their times exactly; the default (UTC) is 9 h
+    off, as the note says; python-can's own reader gave 1970 (times from 0 s)."""
+    import os
+    import subprocess
+    import sys
+
+    t0 = 1797331200.25
+    asc = tmp_path / "tokyo.asc"
+    code = ("import can, sys; w = can.ASCWriter(sys.argv[1]); "
+            f"[w.on_message_received(can.Message(timestamp={t0} + k * 0.5, "
+            "arbitration_id=0x100 + k, data=bytes([k]))) for k in range(3)]; w.stop()")
+    subprocess.run([sys.executable, "-c", code, str(asc)], check=True,
+                   env={**os.environ, "TZ": "Asia/Tokyo"})
+    assert [m.timestamp for m in can.ASCReader(str(asc))][0] < 1e6  # python-can: from 0 s
+    out = tmp_path / "tokyo.log"
+    assert main(["can", "convert", str(asc), str(out), "--tz", "Asia/Tokyo"]) == 0
+    assert "read as Asia/Tokyo" in capsys.readouterr().out
+    got = [m.timestamp for m in can.LogReader(str(out))]
+    assert got == pytest.approx([t0, t0 + 0.5, t0 + 1.0], abs=1e-6)
+    out_utc = tmp_path / "utc.log"
+    assert main(["can", "convert", str(asc), str(out_utc)]) == 0
+    assert "read as UTC" in capsys.readouterr().out
+    utc = [m.timestamp for m in can.LogReader(str(out_utc))]
+    assert utc == pytest.approx([t + 9 * 3600 for t in got], abs=1e-6)
+
+
+def test_convert_asc_without_a_readable_date_and_a_bad_zone(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    asc = tmp_path / "nodate.asc"
+    asc.write_text("base hex  timestamps absolute\ninternal events logged\n"
+                   " 1.500000 1  123  Rx   d 1 07\n")
+    out = tmp_path / "nodate.log"
+    assert main(["can", "convert", str(asc), str(out)]) == 0
+    assert "no date in its header: times from 0 s" in capsys.readouterr().out
+    assert [m.timestamp for m in can.LogReader(str(out))] == [1.5]
+    bad = tmp_path / "baddate.asc"
+    bad.write_text("date Tue Smarch 40 99:00:00 2026\nbase hex  timestamps absolute\n"
+                   "internal events logged\n 1.500000 1  123  Rx   d 1 07\n")
+    assert main(["can", "convert", str(bad), str(tmp_path / "b.log")]) == 0
+    assert "is not readable: times from 0 s" in capsys.readouterr().out
+    assert main(["can", "convert", str(asc), str(tmp_path / "z.log"), "--tz", "Mars/Base"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tz Mars/Base: not a time zone" in err[0]
+    assert not (tmp_path / "z.log").exists()
