@@ -40,7 +40,10 @@ from pathlib import Path
 from typing import Any
 
 from hil.argtypes import UsageError
+from hil.dask_local import FALLBACK, LocalClusterError
 from hil.outputs import OutputError, atomic_output, check_output
+
+_log = logging.getLogger(__name__)
 
 #: version of the result file layout (a result of another version is redone)
 RESULT_FORMAT = 1
@@ -551,8 +554,15 @@ def run_batch(
         if not todo:
             done = iter(())
         elif scheduler or workers > 0:
-            client = stack.enter_context(_dask_client(workers, scheduler, connect_timeout_s))
-            done = _run_dask(client, kind.func, todo, options_for, prog)
+            try:
+                client = stack.enter_context(_dask_client(workers, scheduler,
+                                                          connect_timeout_s))
+            except LocalClusterError as exc:  # no worker processes here: one process
+                _log.warning("%s; %s", exc, FALLBACK)
+                where = "in this process (the local workers did not start)"
+                done = _run_local(kind.func, todo, options_for, prog)
+            else:
+                done = _run_dask(client, kind.func, todo, options_for, prog)
         else:
             done = _run_local(kind.func, todo, options_for, prog)
         for done_log, result, error in done:

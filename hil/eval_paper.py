@@ -24,6 +24,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from hil.dask_local import FALLBACK, LocalClusterError
 from slam.association.scoring import OUTCOMES
 from slam.ekf import DEFAULT_JACOBIANS, JACOBIAN_POLICIES, JacobianPolicy
 from slam.errors import MapFileError, SlamError
@@ -387,8 +388,14 @@ def run_paper(cfg: PaperConfig, progress: Progress = tqdm_progress) -> PaperResu
     world = _world(cfg)
     t0 = time.perf_counter()
     c0 = time.process_time()
-    runner = _run_local if cfg.workers == 0 and not cfg.scheduler else _run_dask
-    results, used = runner(world, cfg, progress)
+    if cfg.workers == 0 and not cfg.scheduler:
+        results, used = _run_local(world, cfg, progress)
+    else:
+        try:
+            results, used = _run_dask(world, cfg, progress)
+        except LocalClusterError as exc:  # no worker processes here: one process
+            log.warning("%s; %s", exc, FALLBACK)
+            results, used = _run_local(world, cfg, progress)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     agg = ex.aggregate(cfg.experiment(), world, results)

@@ -304,3 +304,48 @@ def test_a_result_that_is_not_json_is_an_error_not_a_crash(logs_dir: Path,
     assert o.reason.startswith("internal error: the task's result is not JSON")
     assert not list((tmp_path / "out").glob("not-json/*.json"))
     assert "| error |" in (tmp_path / "out" / "not-json_summary.md").read_text()
+
+
+def _no_semaphores(monkeypatch: pytest.MonkeyPatch) -> None:
+    """As for a user without POSIX semaphores (a sandbox's uid, no /dev/shm): multiprocessing
+    cannot make a lock, so Dask's nannies cannot start."""
+    import multiprocessing.synchronize
+
+    def no_semaphore(self: object, *args: object, **kwargs: object) -> None:
+        raise OSError(38, "Function not implemented")
+
+    monkeypatch.setattr(multiprocessing.synchronize.SemLock, "__init__", no_semaphore)
+
+
+def test_workers_that_cannot_start_run_the_batch_in_this_process(
+        logs_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The local cluster does not start: one warning with the reason, then the batch runs in
+    this process with the same summary (it was 'internal error: RuntimeError: Nanny failed
+    to start', exit 1, after the nannies' tracebacks)."""
+    ref = tmp_path / "ref"
+    assert _run(["batch", "info", str(logs_dir), "--workers", "0", "-o", str(ref)]) == 2
+    _no_semaphores(monkeypatch)
+    out = tmp_path / "out"
+    assert _run(["batch", "info", str(logs_dir), "--workers", "2", "-o", str(out)]) == 2
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"
+              and "local Dask worker" in r.getMessage()]
+    assert warned == ["cannot start 2 local Dask worker process(es) ([Errno 38] Function not "
+                      "implemented); running in this process instead (as --workers 0)"]
+    assert "Traceback" not in caplog.text
+    strip = ("seconds", "wall_s")
+    a, b = _rows(ref / "info_summary.csv"), _rows(out / "info_summary.csv")
+    assert {k: {f: v for f, v in r.items() if f not in strip} for k, r in a.items()} == {
+        k: {f: v for f, v in r.items() if f not in strip} for k, r in b.items()}
+
+
+def test_paper_experiment_falls_back_to_this_process(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    _no_semaphores(monkeypatch)
+    out = tmp_path / "paper"
+    assert main(["eval", "paper", "--runs", "1", "--route-waypoints", "2", "--noise", "low",
+                 "--methods", "known", "--workers", "2", "-o", str(out)]) == 0
+    assert "running in this process instead" in caplog.text
+    doc = json.loads((out / "results.json").read_text())
+    assert "local Dask" not in json.dumps(doc.get("parallelism", doc))
