@@ -13,8 +13,8 @@ holding only its header or comments, or a binary log (``.blf``, ``.mf4``, ``.db`
 whose header was read, is :class:`~hil_mocks.errors.EmptyCanLogError`. A non-empty text file
 in which python-can finds no frame, or an empty (0-byte) binary file, is not a log of that
 format (:class:`~hil_mocks.errors.CanLogFormatError`).
-DBCs are loaded as the drivers load them (cantools ``strict=True``: overlapping signals, or
-signals that do not fit their message, are refused with cantools' reason).
+DBCs are loaded as the drivers load them (:mod:`drivers.dbc`: cantools' strict load, else the
+relaxations real cars' DBCs need, each named in a note).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import can
-import cantools
 
+from drivers import dbc as dbc_loader
 from hil_mocks.errors import (
     CanLogFormatError,
     DbcError,
@@ -252,15 +252,19 @@ def _reason(exc: BaseException) -> str:
     return f"{name}: {first}" if first else name
 
 
-def load_dbc(path: str | os.PathLike[str]) -> Any:
+def load_dbc(path: str | os.PathLike[str], notes: list[str] | None = None) -> Any:
+    """The DBC as the drivers load it (:func:`drivers.dbc.load_dbc`: strictly, else with
+    the named relaxations real cars' DBCs need, appended to ``notes``)."""
     p = Path(path)
     if not p.is_file():
         raise ReplaySourceError(f"{p}: no such DBC file")
     try:
-        return cantools.database.load_file(str(p), database_format="dbc")
-    except Exception as exc:  # cantools raises parse errors of several kinds
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DbcError(f"{p}: cannot load DBC: {first}") from exc
+        loaded = dbc_loader.load_dbc(p)
+    except dbc_loader.DbcLoadError as exc:
+        raise DbcError(str(exc)) from exc
+    if notes is not None:
+        notes.extend(loaded.notes)
+    return loaded.db
 
 
 @dataclass(frozen=True)
@@ -321,15 +325,16 @@ def decode_frames(
 ) -> Iterator[DecodedFrame]:
     """Decode each frame with the DBC; count every frame that cannot be in ``report``."""
     # a standard and an extended frame with the same number are different messages
-    known = {(m.frame_id, bool(m.is_extended_frame)): m for m in db.messages}
+    known = {(m.frame_id, bool(m.is_extended_frame)): dbc_loader.MessageDecoder(m)
+             for m in db.messages}
     for msg in messages:
         report.frames += 1
         if msg.is_error_frame or msg.is_remote_frame:
             report.unknown_id[msg.arbitration_id] += 1
             report.reasons["error or remote frame"] += 1
             continue
-        spec = known.get((msg.arbitration_id, bool(msg.is_extended_id)))
-        if spec is None:
+        decoder = known.get((msg.arbitration_id, bool(msg.is_extended_id)))
+        if decoder is None:
             report.unknown_id[msg.arbitration_id] += 1
             report.reasons["id not in DBC"] += 1
             continue
@@ -337,7 +342,7 @@ def decode_frames(
             report.filtered_out += 1
             continue
         try:
-            values = spec.decode(bytes(msg.data), decode_choices=True, scaling=True)
+            values = decoder.decode(bytes(msg.data))
         except Exception as exc:  # cantools raises DecodeError, ValueError, struct.error, ...
             report.undecodable[msg.arbitration_id] += 1
             report.reasons[type(exc).__name__] += 1
@@ -348,7 +353,7 @@ def decode_frames(
         yield DecodedFrame(
             timestamp_s=msg.timestamp,
             arbitration_id=msg.arbitration_id,
-            name=spec.name,
+            name=decoder.message.name,
             signals={k: _signal_value(v) for k, v in values.items()},
             channel=None if msg.channel is None else str(msg.channel),
         )

@@ -39,9 +39,15 @@ from pathlib import Path
 from typing import Any
 
 import can
-import cantools
 
 from drivers.checksums import CHECKSUM_ALGORITHMS
+from drivers.dbc import (
+    DbcLoadError,
+    MessageDecoder,
+    bit_positions,
+    load_dbc,
+    mapped_signals_problem,
+)
 from drivers.encoders.samples import WheelKind, WheelSample
 from drivers.errors import ChecksumError, ConfigError, DecodeError
 from drivers.transport import can_timestamp_ns
@@ -125,26 +131,15 @@ class WheelSignalMapping:
         )
 
 
-def _load_db(dbc: Any) -> Any:
+def _load_db(dbc: Any) -> tuple[Any, tuple[str, ...]]:
+    """(database, what was relaxed to load it: :func:`drivers.dbc.load_dbc`)."""
     if isinstance(dbc, str | Path):
         try:
-            return cantools.database.load_file(str(dbc))
-        except Exception as exc:  # cantools raises parse errors of several kinds
-            raise ConfigError(f"cannot load DBC {dbc}: {exc}") from exc
-    return dbc
-
-
-def _bit_positions(signal: Any) -> list[int]:
-    """Payload bit indices (byte*8 + bit-in-byte, LSB = 0) a cantools signal occupies."""
-    if signal.byte_order == "little_endian":
-        return [signal.start + i for i in range(signal.length)]
-    # Motorola: start is the MSB in DBC sawtooth numbering; walk towards the LSB
-    bits: list[int] = []
-    pos = signal.start
-    for _ in range(signal.length):
-        bits.append(pos)
-        pos = pos + 15 if pos % 8 == 0 else pos - 1
-    return bits
+            loaded = load_dbc(dbc)
+        except DbcLoadError as exc:
+            raise ConfigError(str(exc)) from exc
+        return loaded.db, loaded.notes
+    return dbc, ()
 
 
 class DbcWheelDecoder:
@@ -152,7 +147,7 @@ class DbcWheelDecoder:
 
     def __init__(self, dbc: str | Path | Any, mapping: WheelSignalMapping) -> None:
         self.mapping = mapping
-        self.db = _load_db(dbc)
+        self.db, self.dbc_notes = _load_db(dbc)
         try:
             self.message = self.db.get_message_by_name(mapping.message)
         except KeyError as exc:
@@ -163,6 +158,11 @@ class DbcWheelDecoder:
         for name in wanted:
             if name is not None and name not in names:
                 raise ConfigError(f"DBC message {mapping.message} has no signal {name!r}")
+        #: cantools' decode, or signal by signal where other signals of the message overlap
+        self._signals = MessageDecoder(self.message, decode_choices=False)
+        problem = mapped_signals_problem(self.message, [n for n in wanted if n is not None])
+        if problem is not None:
+            raise ConfigError(f"DBC message {mapping.message}: {problem}")
         #: mapped signals that only some frames hold (their multiplexer's values)
         self._muxed = tuple(n for n in wanted if n is not None and names[n].multiplexer_ids)
         pages = [{(names[n].multiplexer_signal, v) for v in names[n].multiplexer_ids}
@@ -180,7 +180,7 @@ class DbcWheelDecoder:
                              if mapping.checksum_algorithm else None)
         self._checksum_mask = bytearray([0xFF] * self.length)
         if mapping.checksum_signal:
-            for bit in _bit_positions(names[mapping.checksum_signal]):
+            for bit in bit_positions(names[mapping.checksum_signal]):
                 self._checksum_mask[bit // 8] &= ~(1 << (bit % 8)) & 0xFF
         self.kind: WheelKind = mapping.kind
 
@@ -231,7 +231,7 @@ class DbcWheelDecoder:
         if len(data) != self.length:
             raise DecodeError(f"{self.mapping.message} needs {self.length} bytes, got {len(data)}")
         try:
-            sig = self.message.decode(data, decode_choices=False)
+            sig = self._signals.decode(data)
         except Exception as exc:  # cantools raises several types; normalise to ours
             raise DecodeError(f"cannot decode {self.mapping.message}: {exc}") from exc
         m = self.mapping

@@ -57,7 +57,10 @@ def run_decode(args: argparse.Namespace) -> int:
     from hil_mocks.errors import EmptyCanLogError
 
     can_tools.check_zone(args.tz)
-    db = can_tools.load_dbc(args.dbc)
+    dbc_notes: list[str] = []
+    db = can_tools.load_dbc(args.dbc, dbc_notes)
+    for note in dbc_notes:
+        print(f"hil can decode: note: {args.dbc}: {note}", file=sys.stderr)
     only = can_tools.select_messages(db, args.messages)
     report = can_tools.DecodeReport()
     stats = can_tools.ReadStats()

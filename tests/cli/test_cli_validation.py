@@ -3,6 +3,7 @@ items 6-11), DBC loading and undecodable reasons (19), pipe safety (21)."""
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -241,16 +242,34 @@ BO_ 464 WHEEL: 8 XXX
 """
 
 
-def test_dbc_with_overlapping_signals_is_refused_with_the_reason(
+def test_dbc_with_overlapping_signals_decodes_with_a_note(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Overlapping signals (alternative readings of the same bits, as 10 of opendbc's 58
+    production DBCs have) were refused; the DBC now loads without cantools' strict checks,
+    says so in a note, and both signals decode from the same bytes."""
     dbc = tmp_path / "overlap.dbc"
     dbc.write_text(OVERLAPPING_DBC)
+    log = tmp_path / "x.log"
+    log.write_text("(1.000000) can0 1D0#0102030405060708\n")
+    assert main(["can", "decode", str(log), "--dbc", str(dbc), "--json"]) == 0
+    out, err = capsys.readouterr()
+    note = [ln for ln in err.splitlines() if ln.startswith("hil can decode: note:")]
+    assert len(note) == 1 and f"{dbc}: loaded without cantools' strict checks" in note[0]
+    assert "are overlapping in message WHEEL" in note[0]
+    assert json.loads(out)["signals"] == {"A": 0x0201, "B": 0x0302}  # both from bytes 0-2
+    assert "1 decoded" in err and "0 undecodable" in err
+
+
+def test_dbc_syntax_error_is_refused_with_the_reason(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    dbc = tmp_path / "syntax.dbc"
+    dbc.write_text('VERSION ""\n\nBO_ 464 2WHEEL: 8 XXX\n SG_ A : 0|16@1+ (1,0) [0|1] "" X\n')
     log = tmp_path / "x.log"
     log.write_text("(1.000000) can0 1D0#0102030405060708\n")
     rc, err = _run(["can", "decode", str(log), "--dbc", str(dbc)], capsys)
     assert rc == 2
     line = _one_error_line(err)
-    assert "overlap.dbc: cannot load DBC" in line and "overlapping" in line
+    assert "syntax.dbc: cannot load DBC" in line and "Invalid syntax" in line
 
 
 def test_undecodable_frames_are_counted_per_id_with_the_reason(
