@@ -6,9 +6,9 @@ here with cantools 45.1), cantools' default (strict) load refused 22: 10 for sig
 overlap or do not fit their message (alternative readings of the same bits), 6 for 29-bit ids
 written without the extended flag (bit 31 of the id on a ``BO_`` line), 2 for ``VAL_`` tables
 of signals that do not exist, and 4 for syntax cantools' parser does not accept (names that
-start with a digit, for instance). :func:`load_dbc` loads 17 of them too (53 of 58) and says
-what it relaxed; the syntax errors and ids wider than 29 bits stay an error with cantools'
-reason.
+start with a digit, for instance). :func:`load_dbc` loads 18 of them too (54 of 58) and says
+what it relaxed; what is left (names that start with a digit, a ``BO_`` line cantools does not
+parse, ids wider than 29 bits) stays an error with cantools' reason.
 
 The relaxations:
 
@@ -18,7 +18,14 @@ The relaxations:
   driver that maps signals checks its own (:func:`mapped_signals_problem`).
 - ids above 0x7FF without the extended flag are read as extended (29-bit) ids: the id is
   given the flag on its ``BO_`` line and everywhere the file names that message.
-- ``VAL_`` lines whose signal does not exist are left out.
+- ``VAL_`` lines whose signal does not exist are left out; ``VAL_`` lines without their
+  closing ``;`` are closed.
+- ``CM_`` comments of a form cantools does not parse (``CM_ SG_ 304 "..."`` without the
+  signal's name, ``CM_ 145 "..."``) are left out: a comment carries nothing a decoder needs.
+- numbers without their leading zero in signal lines (``(.25,-500)``) are read as ``0.25``.
+
+Over all 115 DBC files of that package (with the generator's partial files), the strict load
+reads 81 and :func:`load_dbc` 111; 54 of the 58 complete ones.
 """
 
 from __future__ import annotations
@@ -37,6 +44,13 @@ EXTENDED_FLAG = 0x80000000
 _ID_REF = re.compile(r"\b(BO_|VAL_|SG_|SG_MUL_VAL_|BO_TX_BU_|SIG_VALTYPE_|SIG_GROUP_)(\s+)(\d+)\b")
 _BO_LINE = re.compile(r"^\s*BO_\s+(\d+)\s", re.MULTILINE)
 _UNUSED_VAL = re.compile(r"^\s*VAL_\s+(\d+)\s+(\w+)", re.MULTILINE)
+#: a ``CM_`` statement (its text may span lines), and one of the forms cantools parses
+_CM_ANY = re.compile(r'^[ \t]*CM_\b(?:[^"\n;]*)"(?:[^"\\]|\\.)*"[ \t]*;[ \t]*\n?',
+                     re.MULTILINE)
+_CM_OK = re.compile(r'^[ \t]*CM_\s+(?:(?:BU_\s+\w+|BO_\s+\d+|SG_\s+\d+\s+\w+|EV_\s+\w+)\s+)?'
+                    r'"(?:[^"\\]|\\.)*"[ \t]*;')
+#: a number written without its leading zero (``(.25,-500)``, ``[-.5|1]``) in a signal line
+_BARE_FRACTION = re.compile(r"(?<=[(,\[|])(-?)\.(?=\d)")
 
 
 class DbcLoadError(ValueError):
@@ -98,6 +112,47 @@ def _drop_unused_val(text: str) -> tuple[str, int]:
     return "".join(kept), dropped
 
 
+def _drop_bad_comments(text: str) -> tuple[str, int]:
+    """``text`` without the ``CM_`` statements of a form cantools does not parse (a signal
+    comment without the signal's name, a message id without ``BO_``): comments carry nothing
+    a decoder needs."""
+    dropped = 0
+
+    def keep(m: re.Match[str]) -> str:
+        nonlocal dropped
+        if _CM_OK.match(m.group(0)):
+            return m.group(0)
+        dropped += 1
+        return ""
+
+    return _CM_ANY.sub(keep, text), dropped
+
+
+def _add_leading_zeros(text: str) -> tuple[str, int]:
+    """``text`` with ``.25`` read as ``0.25`` in the signal lines (factor, offset, range)."""
+    count = 0
+    lines = []
+    for line in text.splitlines(keepends=True):
+        if line.lstrip().startswith("SG_ "):
+            line, n = _BARE_FRACTION.subn(r"\g<1>0.", line)
+            count += n
+        lines.append(line)
+    return "".join(lines), count
+
+
+def _end_val_lines(text: str) -> tuple[str, int]:
+    """``text`` with the ``VAL_`` lines that lack their closing ``;`` closed."""
+    count = 0
+    lines = []
+    for line in text.splitlines(keepends=True):
+        body = line.rstrip()
+        if body.lstrip().startswith("VAL_ ") and not body.endswith(";"):
+            line = body + " ;" + line[len(body):]
+            count += 1
+        lines.append(line)
+    return "".join(lines), count
+
+
 def load_dbc_text(text: str, source: str = "<text>") -> LoadedDbc:
     """:func:`load_dbc` of DBC text; ``source`` names it in messages."""
     notes: list[str] = []
@@ -121,6 +176,26 @@ def load_dbc_text(text: str, source: str = "<text>") -> LoadedDbc:
                 text, n = _drop_unused_val(text)
                 if n:
                     notes.append(f"{n} VAL_ table(s) of signals that do not exist left out")
+                    continue
+            elif "Invalid syntax" in reason and "CM_" in reason and "comments" not in tried:
+                tried.add("comments")
+                text, n = _drop_bad_comments(text)
+                if n:
+                    notes.append(f"{n} comment(s) (CM_) in a form cantools does not parse "
+                                 "left out")
+                    continue
+            elif "Invalid syntax" in reason and "SG_" in reason and "zeros" not in tried:
+                tried.add("zeros")
+                text, n = _add_leading_zeros(text)
+                if n:
+                    notes.append(f"{n} number(s) without a leading zero (.25) in signal "
+                                 "lines read as 0.25")
+                    continue
+            elif "Invalid syntax" in reason and "VAL_" in reason and "vals" not in tried:
+                tried.add("vals")
+                text, n = _end_val_lines(text)
+                if n:
+                    notes.append(f"{n} VAL_ line(s) without their closing ';' closed")
                     continue
             elif strict and ("overlapping" in reason or "does not fit" in reason):
                 strict = False

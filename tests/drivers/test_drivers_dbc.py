@@ -139,3 +139,30 @@ def test_the_wheel_driver_checks_its_own_signals(tmp_path: Path) -> None:
     past = load_dbc_text(HEADER + 'BO_ 464 W: 2 XXX\n SG_ A : 0|8@1+ (1,0) [0|1] "" X\n'
                          ' SG_ B : 8|16@1+ (1,0) [0|1] "" X\n').db.messages[0]
     assert mapped_signals_problem(past, ["A", "B"]) == "signal B does not fit in the 2-byte message"
+
+
+def test_comments_semicolons_and_bare_fractions() -> None:
+    """Three syntax slips of real DBCs (opendbc's Honda common file, Hyundai, Stellantis):
+    a signal comment without the signal's name, a VAL_ line without its ';', '.25'."""
+    text = HEADER + """BO_ 304 GAS: 8 XXX
+ SG_ TORQ : 4|13@0+ (.25,-500) [-500|1547.5] "Nm" XXX
+ SG_ GEAR : 32|3@1+ (1,0) [0|7] "" XXX
+
+VAL_ 304 GEAR 2 "D" 1 "R" 0 "P"
+VAL_ 304 TORQ 0 "none" ;
+CM_ SG_ 304 "Seems to be platform-agnostic";
+CM_ 145 "a message comment without BO_";
+CM_ SG_ 304 GEAR "the gear,
+over two lines";
+"""
+    with pytest.raises(Exception, match="Invalid syntax"):
+        cantools.database.load_string(text, database_format="dbc", strict=False)
+    loaded = load_dbc_text(text)
+    assert set(loaded.notes) == {
+        "2 comment(s) (CM_) in a form cantools does not parse left out",
+        "1 VAL_ line(s) without their closing ';' closed",
+        "1 number(s) without a leading zero (.25) in signal lines read as 0.25"}
+    msg = loaded.db.get_message_by_name("GAS")
+    torq, gear = msg.get_signal_by_name("TORQ"), msg.get_signal_by_name("GEAR")
+    assert (torq.scale, torq.offset) == (0.25, -500)
+    assert gear.comment == "the gear,\nover two lines" and gear.choices[2] == "D"
