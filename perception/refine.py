@@ -18,6 +18,8 @@ real ChArUco photos, against OpenCV's refinements.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -38,6 +40,8 @@ MAX_SHIFT_MODULES = 0.5
 
 _U = np.linspace(-1.0, 1.0, SAMPLES)  # samples along a profile, in half search ranges
 _T = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)  # profiles along an edge
+_T_COL = _T[:, None]
+_DU = float(_U[1] - _U[0])  # the sample spacing, in half search ranges
 _SXX_T = float(np.sum((_T - _T.mean()) ** 2))
 _NEXT = np.array([1, 2, 3, 0])  # the next corner (clockwise)
 _PREV = np.array([3, 0, 1, 2])
@@ -69,6 +73,13 @@ def refine_corners_lines(
     for _ in range(passes - 1):
         if not ok.any():
             break
+        if ok.all():
+            again, ok2 = _refine_once(gray, result, start, camera, modules)
+            if ok2.all():
+                result = again
+            else:
+                result[ok2] = again[ok2]
+            continue
         again, ok2 = _refine_once(gray, result[ok], start[ok], camera, modules)
         idx = np.nonzero(ok)[0]
         result[idx[ok2]] = again[ok2]
@@ -79,7 +90,9 @@ def _refine_once(
     gray: np.ndarray, c: np.ndarray, origin: np.ndarray, camera: CameraModel, modules: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass from corners ``c``; the shift limit is measured from ``origin``. All edges of
-    all markers in one array pass (N markers: 4 N edges, 4 N K profiles, one ``cv2.remap``)."""
+    all markers in one array pass (N markers: 4 N edges, 4 N K profiles, one ``cv2.remap``).
+    (Few array operations: each costs ~1-3 us at a frame's few markers; the same floating-point
+    operations in the same order as a plain transcription, tests/perception's reference.)"""
     n = c.shape[0]
     if n == 0:
         return c.copy(), np.zeros(0, dtype=bool)
@@ -90,16 +103,18 @@ def _refine_once(
     d = edge / np.maximum(length, 1e-9)[:, :, None]
     out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
     half = np.minimum(np.maximum(0.7 * module, 1.5), 4.0)  # (N,)
-    base = c[:, :, None, :] + _T[:, None] * edge[:, :, None, :]  # (N, 4, K, 2)
+    c4 = c[:, :, None, :]
+    base = c4 + _T_COL * edge[:, :, None, :]  # (N, 4, K, 2)
     # the samples c + t_k edge + u_m half out, (N, 4, K M, 2), as one product
     axes = np.empty((n, 4, 2, 2))
     axes[:, :, 0] = edge
     axes[:, :, 1] = out * half[:, None, None]
-    pts = c[:, :, None, :] + _TU @ axes
+    pts = c4 + _TU @ axes
     # uint8 sampling rounds to a grey level: < 0.01 px on an edge of 50 grey levels per px
-    prof = cv2.remap(gray, pts.astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES, 2), None,
+    p_count = n * 4 * PROFILES
+    prof = cv2.remap(gray, pts.astype(np.float32).reshape(p_count, SAMPLES, 2), None,
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    prof = prof.reshape(n * 4 * PROFILES, SAMPLES).astype(np.float64)
+    prof = prof.reshape(p_count, SAMPLES).astype(np.float64)
     dark = prof[:, : _MID + 1].min(axis=1)
     light = prof[:, _MID:].max(axis=1)
     level = 0.5 * (dark + light)
@@ -108,85 +123,127 @@ def _refine_once(
     trans = above[:, 1:] > above[:, :-1]  # (P, M - 1): below, then above
     j = np.where(trans, _DIST, np.inf).argmin(axis=1)
     valid = trans.any(axis=1) & ((light - dark) > MIN_CONTRAST)
-    rows = np.arange(j.size)
-    lo = prof[rows, j]
-    hi = prof[rows, j + 1]
+    at = _rows(p_count, SAMPLES) + j  # flat index of sample j of each profile
+    flat = prof.reshape(-1)
+    lo = flat[at]
+    hi = flat[at + 1]
     step = hi > lo  # always so at a crossing
     frac = np.where(step, (level - lo) / np.where(step, hi - lo, 1.0), 0.5)
-    cross = ((_U[j] + frac * (_U[1] - _U[0])).reshape(n, 4, PROFILES)
+    cross = ((_U[j] + frac * _DU).reshape(n, 4, PROFILES)
              * half[:, None, None])  # (N, 4, K) px along the outward normal
     valid = valid.reshape(n, 4, PROFILES)
-    ok &= (valid.sum(axis=2) >= 4).all(axis=1)
+    counts = valid.sum(axis=2)  # (N, 4)
+    ok &= (counts >= 4).all(axis=1)
     edge_px = base + cross[..., None] * out[:, :, None, :]
-    use = valid & ok[:, None, None]
+    all_ok = bool(ok.all())
+    use = valid if all_ok else valid & ok[:, None, None]
     if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
-        norm_pts = camera.normalize(edge_px.reshape(-1, 2)).reshape(n, 4, PROFILES, 2)
+        # CameraModel.normalize's pinhole branch, the same operations on every point
+        norm_pts = (edge_px - camera._c) / camera._f
     else:  # only the used points through the lens's iteration
         norm_pts = np.zeros((n, 4, PROFILES, 2))
         if use.any():
             norm_pts[use] = camera.normalize(edge_px[use])
-    normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy))
+    if not all_ok:
+        counts = use.sum(axis=2)
+    normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy), counts)
     ok &= fit_ok.all(axis=1)
     # corner i joins edge i-1 (ending there) and edge i (starting there)
-    n1, c1 = normal[:, _PREV], offset[:, _PREV]
-    det = n1[..., 0] * normal[..., 1] - n1[..., 1] * normal[..., 0]  # (N, 4)
+    nx, ny = normal[..., 0], normal[..., 1]
+    n1 = normal[:, _PREV]
+    n1x, n1y = n1[..., 0], n1[..., 1]
+    c1 = offset[:, _PREV]
+    det = n1x * ny - n1y * nx  # (N, 4)
     apart = np.abs(det) > 1e-6
     ok &= apart.all(axis=1)
     safe = np.where(apart, det, 1.0)
     xy = np.empty((n, 4, 2))
-    xy[..., 0] = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
-    xy[..., 1] = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
-    result = c.copy()
-    if ok.any():
-        refined = camera.project_normalized(xy[ok].reshape(-1, 2))
-        refined = refined.reshape(-1, 4, 2)
+    xy[..., 0] = (c1 * ny - offset * n1y) / safe
+    xy[..., 1] = (n1x * offset - nx * c1) / safe
+    if not ok.any():
+        return c.copy(), ok
+    all_ok = bool(ok.all())
+    if all_ok:
+        refined = _project_corners(camera, xy)
+        moved = refined - origin
+        limit = MAX_SHIFT_MODULES * module + 0.5
+    else:
+        refined = _project_corners(camera, xy[ok])
         moved = refined - origin[ok]
-        shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
-        good = np.isfinite(refined).all(axis=(1, 2)) & (
-            shift <= MAX_SHIFT_MODULES * module[ok] + 0.5
-        )
-        idx = np.nonzero(ok)[0]
-        if good.all():
-            result[idx] = refined
-        else:
-            ok[idx[~good]] = False
-            result[idx[good]] = refined[good]
+        limit = MAX_SHIFT_MODULES * module[ok] + 0.5
+    shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
+    good = np.isfinite(refined).all(axis=(1, 2)) & (shift <= limit)
+    if all_ok and good.all():
+        return refined, ok
+    result = c.copy()
+    idx = np.nonzero(ok)[0]
+    if good.all():
+        result[idx] = refined
+    else:
+        ok[idx[~good]] = False
+        result[idx[good]] = refined[good]
     return result, ok
 
 
-def _tls(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total-least-squares lines of points ``p`` (..., K, 2) with 0/1 weights ``w`` (..., K):
-    unit normals (..., 2) and offsets (...,) of ``normal . x = c``."""
+def _project_corners(camera: CameraModel, xy: np.ndarray) -> np.ndarray:
+    """(M, 4, 2) normalised corners -> pixels (:meth:`CameraModel.project_normalized`; a
+    pinhole's affine map applied in place of its reshapes, the same operations)."""
+    if camera.is_pinhole:
+        return xy * camera._f + camera._c
+    return camera.project_normalized(xy.reshape(-1, 2)).reshape(-1, 4, 2)
+
+
+@functools.lru_cache(maxsize=64)
+def _rows(count: int, stride: int) -> np.ndarray:
+    """(count,) ``arange(count) * stride`` (read-only: shared)."""
+    a = np.arange(count) * stride
+    a.flags.writeable = False
+    return a
+
+
+def _tls(
+    p: np.ndarray, w: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Total-least-squares lines of points ``p`` (..., K, 2) with 0/1 weights ``w`` (..., K)
+    of ``counts`` (...,) ones each: unit normals (..., 2) and offsets (...,) of
+    ``normal . x = c``."""
     wf = w.astype(np.float64)[..., None]
-    centre = (p * wf).sum(axis=-2) / np.maximum(wf.sum(axis=-2), 1.0)
+    centre = (p * wf).sum(axis=-2) / np.maximum(counts, 1)[..., None]
     dd = (p - centre[..., None, :]) * wf
-    sq = dd * dd
-    sxx = sq[..., 0].sum(axis=-1)
-    syy = sq[..., 1].sum(axis=-1)
-    sxy = (dd[..., 0] * dd[..., 1]).sum(axis=-1)
+    # the three moments, each summed over the K points as its own contiguous row (the same
+    # pairwise summation as a sum over the points of each alone)
+    ddt = np.swapaxes(dd, -1, -2)  # (..., 2, K)
+    mom = np.empty(ddt.shape[:-2] + (3, ddt.shape[-1]))
+    np.multiply(ddt, ddt, out=mom[..., :2, :])
+    np.multiply(ddt[..., 0, :], ddt[..., 1, :], out=mom[..., 2, :])
+    s = mom.sum(axis=-1)
+    sxx, syy, sxy = s[..., 0], s[..., 1], s[..., 2]
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
     normal = np.sin(theta[..., None] + _PHASE)  # (-sin, cos)
     return normal, (normal * centre).sum(axis=-1)
 
 
 def _fit_lines(
-    p: np.ndarray, valid: np.ndarray, px_per_unit: float
+    p: np.ndarray, valid: np.ndarray, px_per_unit: float, counts: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per edge: the line, refitted once without the outliers (residual > max(3 MAD,
     0.3 px)); ``ok`` False when fewer than 4 points remain or the inliers' RMS distance
-    exceeds 0.5 px."""
-    normal, c = _tls(p, valid)
+    exceeds 0.5 px. ``counts``: ``valid.sum(axis=-1)`` when the caller has it."""
+    if counts is None:
+        counts = valid.sum(axis=-1)
+    normal, c = _tls(p, valid, counts)
     r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
     r_in = np.where(valid, r, np.inf)
-    counts = valid.sum(axis=-1)
-    srt = np.sort(r_in, axis=-1).reshape(-1, r.shape[-1])
-    med = srt[np.arange(srt.shape[0]), (np.maximum(counts - 1, 0) // 2).reshape(-1)]
+    k = r.shape[-1]
+    srt = np.sort(r_in, axis=-1).reshape(-1)
+    med = srt[_rows(counts.size, k) + (np.maximum(counts - 1, 0) // 2).reshape(-1)]
     tol = np.maximum(3.0 * 1.4826 * med.reshape(counts.shape), 0.3)
     w = valid & (r_in <= tol[..., None])
-    if not np.array_equal(w, valid):  # else the refit is the first fit
-        normal, c = _tls(p, w)
+    cnt = counts
+    if (w != valid).any():  # else the refit is the first fit
+        cnt = w.sum(axis=-1)
+        normal, c = _tls(p, w, cnt)
         r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
-    cnt = w.sum(axis=-1)
     rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
     return normal, c, (cnt >= 4) & (rms <= 0.5)
 

@@ -1,0 +1,174 @@
+"""The marker extractor's fast array code equals its plain transcription (reference_markers.py,
+the code of 27f46b3) bit for bit: edge-line refinement, the corner structures, the poses and
+the landmark points, on rendered scenes of 1-4 markers with corners perturbed from nothing to
+beyond the refinement's shift limit, markers on a blank patch (refinement fails), and pinhole
+and distorted lenses."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from perception import refine
+from perception.camera import CameraModel
+from perception.markers import MarkerPose, estimate_marker_poses, landmark_point
+from tests.perception import reference_markers as ref
+
+W, H = 320, 240
+K = np.array([[300.0, 0.0, 159.5], [0.0, 302.0, 119.5], [0.0, 0.0, 1.0]])
+LENSES = {
+    "pinhole": CameraModel(K, [], W, H),
+    "plumb_bob": CameraModel(K, [0.0995485, -0.206384, 0.00754589, 0.00336531, 0.0], W, H),
+}
+_MARKER = cv2.aruco.generateImageMarker(
+    cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250), 7, 80, borderBits=1)
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal bytes, shape and dtype (NaN where the other has NaN, -0.0 where it has -0.0)."""
+    x, y = np.asarray(a), np.asarray(b)
+    return x.shape == y.shape and x.dtype == y.dtype and x.tobytes() == y.tobytes()
+
+
+def _same_pose(a: MarkerPose | None, b: MarkerPose | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return (_same(a.rvec, b.rvec) and _same(a.tvec, b.tvec) and _same(a.cov_pose, b.cov_pose)
+            and _same(a.reprojection_error_px, b.reprojection_error_px)
+            and _same(a.alt_probability, b.alt_probability)
+            and (a.alt_rvec is None) == (b.alt_rvec is None)
+            and (a.alt_rvec is None or (_same(a.alt_rvec, b.alt_rvec)
+                                        and _same(a.alt_tvec, b.alt_tvec))))
+
+
+@st.composite
+def scenes(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, CameraModel]:
+    """A grey frame with 1-4 warped markers (one may be left out: its corners lie on a blank
+    patch) and their corners, perturbed as an integer detector or worse would give them."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    img = np.full((H, W), 200, np.uint8)
+    n = draw(st.integers(1, 4))
+    corners = []
+    for k in range(n):
+        cx, cy = 40 + 80 * (k % 4) + rng.uniform(-8, 8), rng.uniform(50, H - 50)
+        side = rng.uniform(10, 60)
+        a = rng.uniform(-0.6, 0.6)
+        sq = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float) * side / 2
+        rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        quad = sq @ rot.T * [1.0, rng.uniform(0.6, 1.0)] + [cx, cy]
+        quad += rng.normal(0, side * 0.04, (4, 2))  # perspective-like skew
+        src = np.array([[0, 0], [80, 0], [80, 80], [0, 80]], np.float32) - 0.5
+        hom = cv2.getPerspectiveTransform(src, quad.astype(np.float32))
+        if not draw(st.booleans()) or k:  # the first marker may be left out (blank patch)
+            warped = cv2.warpPerspective(_MARKER, hom, (W, H), flags=cv2.INTER_LINEAR,
+                                         borderValue=255)
+            mask = cv2.warpPerspective(np.full((80, 80), 255, np.uint8), hom, (W, H))
+            img = np.where(mask > 0, warped, img)
+        corners.append(quad)
+    blur = draw(st.sampled_from([0.0, 0.7, 1.2]))
+    if blur:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    img = np.clip(img + rng.normal(0, draw(st.sampled_from([0.0, 2.0, 6.0])), img.shape),
+                  0, 255).astype(np.uint8)
+    c = np.array(corners)
+    scale = draw(st.sampled_from([0.0, 0.3, 1.0, 3.0, 8.0]))
+    c = c + rng.normal(0, scale, c.shape)
+    if draw(st.booleans()):
+        c = np.round(c)
+    return img, c, LENSES[draw(st.sampled_from(sorted(LENSES)))]
+
+
+@given(scenes(), st.sampled_from([1, 2, 3]))
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_refinement_equals_the_reference(scene: tuple, passes: int) -> None:
+    gray, corners, cam = scene
+    got = refine.refine_corners_lines(gray, corners, cam, 8, passes)
+    want = ref.refine_corners_lines(gray, corners, cam, 8, passes)
+    assert _same(got[0], want[0]) and _same(got[1], want[1])
+
+
+@given(scenes(), st.sampled_from([0.0, 0.2]))
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_structures_poses_and_points_equal_the_reference(scene: tuple, offset: float) -> None:
+    gray, corners, cam = scene
+    c, ok = ref.refine_corners_lines(gray, corners, cam, 8)
+    s_got = refine.line_corner_covariances(c)
+    s_want = ref.line_corner_covariances(c)
+    assert _same(s_got, s_want)
+    structures = [None, s_want]
+    if ok.any() and not ok.all():  # as the extractor mixes them: identity where not refined
+        mixed = np.tile(np.eye(8), (len(c), 1, 1))
+        mixed[ok] = s_want[ok]
+        structures.append(mixed)
+    for s in structures:
+        got = estimate_marker_poses(c, cam, 0.3, 0.3, s)
+        want = ref.estimate_marker_poses(c, cam, 0.3, 0.3, s)
+        assert len(got) == len(want)
+        for a, b in zip(got, want):
+            assert _same_pose(a, b)
+            if a is not None and b is not None:
+                for amb in (True, False):
+                    pa, ca = landmark_point(a, offset, include_ambiguity=amb)
+                    pb, cb = ref.landmark_point(b, offset, include_ambiguity=amb)
+                    assert _same(pa, pb) and _same(ca, cb)
+
+
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.sampled_from([0.0, 0.3, 3.0]))
+@settings(max_examples=200, deadline=None)
+def test_line_fit_equals_the_reference(seed: int, edges: int, outlier_px: float) -> None:
+    """_fit_lines with some points left out and outliers (refit or not) on random edges."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 0.1, refine.PROFILES)
+    a = rng.uniform(-math.pi, math.pi, edges)
+    p = np.stack([np.column_stack([x0 + t * math.cos(ai), y0 + t * math.sin(ai)])
+                  for ai, x0, y0 in zip(a, rng.normal(0, 0.3, edges), rng.normal(0, 0.3, edges))])
+    p += rng.normal(0, 0.1 / 300, p.shape)
+    p[rng.random(p.shape[:2]) < 0.1] += outlier_px / 300
+    valid = rng.random(p.shape[:2]) < 0.85
+    p = p.reshape(1, edges, refine.PROFILES, 2)
+    valid = valid.reshape(1, edges, refine.PROFILES)
+    got = refine._fit_lines(p, valid, 300.0)
+    want = ref._fit_lines(p, valid, 300.0)
+    assert all(_same(x, y) for x, y in zip(got, want))
+
+
+@given(scenes())
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_a_later_pass_failing_keeps_the_earlier_result(scene: tuple) -> None:
+    """The passes' combination when a later pass refuses some markers that the first refined
+    (rare on real frames: forced here by refusing the first marker in every later pass)."""
+    gray, corners, cam = scene
+
+    def refusing(once):  # type: ignore[no-untyped-def]
+        calls = []
+
+        def wrapped(g, c, origin, camera, modules):  # type: ignore[no-untyped-def]
+            out, ok = once(g, c, origin, camera, modules)
+            calls.append(1)
+            if len(calls) > 1 and len(ok):
+                ok = ok.copy()
+                ok[0] = False
+            return out, ok
+        return wrapped
+
+    mp = pytest.MonkeyPatch()
+    with mp.context() as m:
+        m.setattr(refine, "_refine_once", refusing(refine._refine_once))
+        got = refine.refine_corners_lines(gray, corners, cam, 8, 3)
+        m.setattr(ref, "_refine_once", refusing(ref._refine_once))
+        want = ref.refine_corners_lines(gray, corners, cam, 8, 3)
+    assert _same(got[0], want[0]) and _same(got[1], want[1])
+
+
+def test_no_markers() -> None:
+    gray = np.zeros((H, W), np.uint8)
+    got = refine.refine_corners_lines(gray, np.zeros((0, 4, 2)), LENSES["pinhole"], 8)
+    want = ref.refine_corners_lines(gray, np.zeros((0, 4, 2)), LENSES["pinhole"], 8)
+    assert _same(got[0], want[0]) and _same(got[1], want[1])
+    assert estimate_marker_poses(np.zeros((0, 4, 2)), LENSES["pinhole"], 0.3, 0.3) == []
