@@ -40,7 +40,6 @@ MAX_SHIFT_MODULES = 0.5
 
 _U = np.linspace(-1.0, 1.0, SAMPLES)  # samples along a profile, in half search ranges
 _T = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)  # profiles along an edge
-_T_COL = _T[:, None]
 _DU = float(_U[1] - _U[0])  # the sample spacing, in half search ranges
 _SXX_T = float(np.sum((_T - _T.mean()) ** 2))
 _NEXT = np.array([1, 2, 3, 0])  # the next corner (clockwise)
@@ -50,7 +49,10 @@ _DIST = np.abs(np.arange(SAMPLES - 1) + 0.5 - _MID)  # a crossing's distance fro
 _FLIP = np.array([1.0, -1.0])
 _PHASE = np.array([np.pi, np.pi / 2])  # sin(a + pi) = -sin a, sin(a + pi / 2) = cos a
 #: (K M, 2): (t_k, u_m) of each sample, profile by profile
-_TU = np.column_stack([np.repeat(_T, SAMPLES), np.tile(_U, PROFILES)])
+#: (M K, 3): (t_k, u_m, 1), sample by sample
+_TU1 = np.column_stack([np.tile(_T, SAMPLES), np.repeat(_U, PROFILES),
+                        np.ones(PROFILES * SAMPLES)])
+_DIST_COL = _DIST[:, None]
 
 
 def refine_corners_lines(
@@ -103,30 +105,36 @@ def _refine_once(
     d = edge / np.maximum(length, 1e-9)[:, :, None]
     out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
     half = np.minimum(np.maximum(0.7 * module, 1.5), 4.0)  # (N,)
-    c4 = c[:, :, None, :]
-    base = c4 + _T_COL * edge[:, :, None, :]  # (N, 4, K, 2)
-    # the samples c + t_k edge + u_m half out, (N, 4, K M, 2), as one product
-    axes = np.empty((n, 4, 2, 2))
+    # the profiles' centres c + t_k edge, coordinate-major (N, 4, 2, K): the edge points
+    # are computed and fitted in this layout (long inner loops, the same operations)
+    base = c[..., None] + edge[..., None] * _T  # (N, 4, 2, K)
+    # the samples c + t_k edge + u_m half out, (N, 4, M K, 2), as one product with c in it
+    # ([t, u, 1] @ [edge; out half; c]: the same sums of products in the same order)
+    axes = np.empty((n, 4, 3, 2))
     axes[:, :, 0] = edge
     axes[:, :, 1] = out * half[:, None, None]
-    pts = c4 + _TU @ axes
+    axes[:, :, 2] = c
+    pts = _TU1 @ axes
     # uint8 sampling rounds to a grey level: < 0.01 px on an edge of 50 grey levels per px
+    # sampled sample-major, (M, P) with P = 4 N K profiles: the per-profile steps below are
+    # then operations on rows of P (the profiles' order is edge by edge, as ever)
     p_count = n * 4 * PROFILES
-    prof = cv2.remap(gray, pts.astype(np.float32).reshape(p_count, SAMPLES, 2), None,
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    prof = prof.reshape(p_count, SAMPLES).astype(np.float64)
-    dark = prof[:, : _MID + 1].min(axis=1)
-    light = prof[:, _MID:].max(axis=1)
+    grid = np.ascontiguousarray(
+        pts.reshape(4 * n, SAMPLES, PROFILES, 2).transpose(1, 0, 2, 3), dtype=np.float32)
+    prof = cv2.remap(gray, grid.reshape(SAMPLES, p_count, 2), None, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    dark = prof[: _MID + 1].min(axis=0)
+    light = prof[_MID:].max(axis=0)
     level = 0.5 * (dark + light)
-    above = prof >= level[:, None]
+    above = prof >= level
     # per profile, the dark->light half-way crossing nearest the middle
-    trans = above[:, 1:] > above[:, :-1]  # (P, M - 1): below, then above
-    j = np.where(trans, _DIST, np.inf).argmin(axis=1)
-    valid = trans.any(axis=1) & ((light - dark) > MIN_CONTRAST)
-    at = _rows(p_count, SAMPLES) + j  # flat index of sample j of each profile
+    trans = above[1:] > above[:-1]  # (M - 1, P): below, then above
+    j = np.where(trans, _DIST_COL, np.inf).argmin(axis=0)
+    valid = trans.any(axis=0) & ((light - dark) > MIN_CONTRAST)
+    at = j * p_count + _rows(p_count, 1)  # flat index of sample j of each profile
     flat = prof.reshape(-1)
     lo = flat[at]
-    hi = flat[at + 1]
+    hi = flat[at + p_count]
     step = hi > lo  # always so at a crossing
     frac = np.where(step, (level - lo) / np.where(step, hi - lo, 1.0), 0.5)
     cross = ((_U[j] + frac * _DU).reshape(n, 4, PROFILES)
@@ -134,19 +142,21 @@ def _refine_once(
     valid = valid.reshape(n, 4, PROFILES)
     counts = valid.sum(axis=2)  # (N, 4)
     ok &= (counts >= 4).all(axis=1)
-    edge_px = base + cross[..., None] * out[:, :, None, :]
+    edge_px = base + cross[:, :, None, :] * out[..., None]  # (N, 4, 2, K)
     all_ok = bool(ok.all())
     use = valid if all_ok else valid & ok[:, None, None]
     if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
         # CameraModel.normalize's pinhole branch, the same operations on every point
-        norm_pts = (edge_px - camera._c) / camera._f
+        norm_pts = (edge_px - camera._c[:, None]) / camera._f[:, None]
     else:  # only the used points through the lens's iteration
-        norm_pts = np.zeros((n, 4, PROFILES, 2))
+        norm_pts = np.zeros((n, 4, 2, PROFILES))
         if use.any():
-            norm_pts[use] = camera.normalize(edge_px[use])
+            np.swapaxes(norm_pts, 2, 3)[use] = camera.normalize(
+                np.swapaxes(edge_px, 2, 3)[use])
     if not all_ok:
         counts = use.sum(axis=2)
-    normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy), counts)
+    normal, offset, fit_ok = _fit_lines_t(norm_pts, use, 0.5 * (camera.fx + camera.fy),
+                                          counts)
     ok &= fit_ok.all(axis=1)
     # corner i joins edge i-1 (ending there) and edge i (starting there)
     nx, ny = normal[..., 0], normal[..., 1]
@@ -201,21 +211,19 @@ def _rows(count: int, stride: int) -> np.ndarray:
     return a
 
 
-def _tls(
+def _tls_t(
     p: np.ndarray, w: np.ndarray, counts: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Total-least-squares lines of points ``p`` (..., K, 2) with 0/1 weights ``w`` (..., K)
-    of ``counts`` (...,) ones each: unit normals (..., 2) and offsets (...,) of
-    ``normal . x = c``."""
-    wf = w.astype(np.float64)[..., None]
-    centre = (p * wf).sum(axis=-2) / np.maximum(counts, 1)[..., None]
-    dd = (p - centre[..., None, :]) * wf
-    # the three moments, each summed over the K points as its own contiguous row (the same
-    # pairwise summation as a sum over the points of each alone)
-    ddt = np.swapaxes(dd, -1, -2)  # (..., 2, K)
-    mom = np.empty(ddt.shape[:-2] + (3, ddt.shape[-1]))
-    np.multiply(ddt, ddt, out=mom[..., :2, :])
-    np.multiply(ddt[..., 0, :], ddt[..., 1, :], out=mom[..., 2, :])
+    """Total-least-squares lines of points ``p`` (..., 2, K) (coordinate-major) with 0/1
+    weights ``w`` (..., K) of ``counts`` (...,) ones each: unit normals (..., 2) and offsets
+    (...,) of ``normal . x = c``. The centre's sums run point after point (as numpy sums a
+    point-major (..., K, 2) array over its points), the moments' pairwise (as it sums a row)."""
+    wf = w.astype(np.float64)[..., None, :]
+    centre = np.cumsum(p * wf, axis=-1)[..., -1] / np.maximum(counts, 1)[..., None]
+    dd = (p - centre[..., None]) * wf
+    mom = np.empty(dd.shape[:-2] + (3, dd.shape[-1]))
+    np.multiply(dd, dd, out=mom[..., :2, :])
+    np.multiply(dd[..., 0, :], dd[..., 1, :], out=mom[..., 2, :])
     s = mom.sum(axis=-1)
     sxx, syy, sxy = s[..., 0], s[..., 1], s[..., 2]
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
@@ -224,15 +232,23 @@ def _tls(
 
 
 def _fit_lines(
-    p: np.ndarray, valid: np.ndarray, px_per_unit: float, counts: np.ndarray | None = None
+    p: np.ndarray, valid: np.ndarray, px_per_unit: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per edge: the line, refitted once without the outliers (residual > max(3 MAD,
     0.3 px)); ``ok`` False when fewer than 4 points remain or the inliers' RMS distance
-    exceeds 0.5 px. ``counts``: ``valid.sum(axis=-1)`` when the caller has it."""
-    if counts is None:
-        counts = valid.sum(axis=-1)
-    normal, c = _tls(p, valid, counts)
-    r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
+    exceeds 0.5 px. Points ``p`` (..., K, 2)."""
+    return _fit_lines_t(np.swapaxes(p, -1, -2), valid, px_per_unit, valid.sum(axis=-1))
+
+
+def _fit_lines_t(
+    p: np.ndarray, valid: np.ndarray, px_per_unit: float, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_fit_lines` of coordinate-major points ``p`` (..., 2, K), ``counts`` =
+    ``valid.sum(axis=-1)``."""
+    px, py = p[..., 0, :], p[..., 1, :]
+    normal, c = _tls_t(p, valid, counts)
+    r = np.abs(px * normal[..., 0, None] + py * normal[..., 1, None] - c[..., None]) \
+        * px_per_unit
     r_in = np.where(valid, r, np.inf)
     k = r.shape[-1]
     srt = np.sort(r_in, axis=-1).reshape(-1)
@@ -242,8 +258,9 @@ def _fit_lines(
     cnt = counts
     if (w != valid).any():  # else the refit is the first fit
         cnt = w.sum(axis=-1)
-        normal, c = _tls(p, w, cnt)
-        r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
+        normal, c = _tls_t(p, w, cnt)
+        r = np.abs(px * normal[..., 0, None] + py * normal[..., 1, None] - c[..., None]) \
+            * px_per_unit
     rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
     return normal, c, (cnt >= 4) & (rms <= 0.5)
 
