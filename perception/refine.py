@@ -48,7 +48,6 @@ _MID = SAMPLES // 2
 _DIST = np.abs(np.arange(SAMPLES - 1) + 0.5 - _MID)  # a crossing's distance from the middle
 _FLIP = np.array([1.0, -1.0])
 _PHASE = np.array([np.pi, np.pi / 2])  # sin(a + pi) = -sin a, sin(a + pi / 2) = cos a
-#: (K M, 2): (t_k, u_m) of each sample, profile by profile
 #: (M K, 3): (t_k, u_m, 1), sample by sample
 _TU1 = np.column_stack([np.tile(_T, SAMPLES), np.repeat(_U, PROFILES),
                         np.ones(PROFILES * SAMPLES)])
