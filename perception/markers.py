@@ -368,19 +368,22 @@ def estimate_marker_poses(
     n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
     obj = _object_points(side_m)
     owner: list[int] = []
-    starts: list[np.ndarray] = []
+    r_starts: list[np.ndarray] = []
+    t_starts: list[np.ndarray] = []
     for i in range(N):
         try:
             count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
                 obj, n[i].reshape(4, 1, 2), _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         except cv2.error:
             continue
-        for k in range(int(count)):
-            owner.append(i)
-            starts.append(np.concatenate([np.asarray(rvecs[k]).reshape(3),
-                                          np.asarray(tvecs[k]).reshape(3)]))
-    if not starts:
+        count = int(count)
+        owner += [i] * count
+        r_starts += rvecs[:count]
+        t_starts += tvecs[:count]
+    if not owner:
         return out
+    starts = np.concatenate([np.array(r_starts, dtype=np.float64).reshape(-1, 3),
+                             np.array(t_starts, dtype=np.float64).reshape(-1, 3)], axis=1)
     # weights: the inverse covariance of the normalised corners, per unit sigma^2:
     # cov_n = A^-1 S A^-T with A block-diagonal (A_i = d px / d normalised), so W = A^T S^-1 A
     A = camera.pixel_jacobian(n.reshape(-1, 2)).reshape(N, 4, 2, 2)
@@ -407,13 +410,15 @@ def estimate_marker_poses(
     if own.size == 0:
         return out
     poses, info, cost, proj, ok = _gauss_newton(obj, n.reshape(N, 8)[own], W[own],
-                                                np.array(starts)[keep])
+                                                starts[keep])
     ok &= poses[:, 5] > 0
     # per marker its fits, the better (lower cost) first
     fits: list[list[int]] = [[] for _ in range(N)]
-    for f in np.nonzero(ok)[0]:
-        fits[own[f]].append(int(f))
-    best = np.array([sorted(f, key=lambda j: cost[j])[0] for f in fits if f], dtype=np.int64)
+    for f, i in zip(np.nonzero(ok)[0].tolist(), own[ok].tolist()):
+        fits[i].append(f)
+    cost_of = cost.tolist().__getitem__
+    orders = [sorted(f, key=cost_of) for f in fits]
+    best = np.array([o[0] for o in orders if o], dtype=np.int64)
     if best.size == 0:
         return out
     info_b = info[best] / corner_sigma_px**2
@@ -426,10 +431,11 @@ def estimate_marker_poses(
     who = own[best]
     reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
     rms = np.sqrt((reproj * reproj).sum(axis=2).sum(axis=1) * 0.25)  # RMS of the 4
-    for b, i in enumerate(who):
-        if not good[b]:
+    rms_l = rms.tolist()
+    for b, (i, g) in enumerate(zip(who.tolist(), good.tolist())):
+        if not g:
             continue
-        order = sorted(fits[i], key=lambda j: cost[j])
+        order = orders[i]
         pose = poses[order[0]]
         alt_r = alt_t = None
         p_alt = 0.0
@@ -437,7 +443,7 @@ def estimate_marker_poses(
             d_chi2 = (cost[order[1]] - cost[order[0]]) / corner_sigma_px**2
             p_alt = 1.0 / (1.0 + math.exp(min(0.5 * d_chi2, 700.0)))
             alt_r, alt_t = poses[order[1], :3].copy(), poses[order[1], 3:].copy()
-        out[i] = MarkerPose(pose[:3].copy(), pose[3:].copy(), cov[b], float(rms[b]),
+        out[i] = MarkerPose(pose[:3].copy(), pose[3:].copy(), cov[b], rms_l[b],
                             alt_r, alt_t, p_alt)
     return out
 
