@@ -278,6 +278,11 @@ def line_corner_covariance(corners_px: np.ndarray) -> np.ndarray:
     return line_corner_covariances(np.asarray(corners_px, dtype=np.float64).reshape(1, 4, 2))[0]
 
 
+#: the flat (8 x 8) index of row 2 i + a, column PREV[i] (edge e1 of corner i) and column i
+_M_E1 = np.array([16 * i + 8 * a + int(_PREV[i]) for i in range(4) for a in range(2)])
+_M_E2 = np.array([16 * i + 8 * a + i for i in range(4) for a in range(2)])
+
+
 def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
     """:func:`line_corner_covariance` of N markers (N, 4, 2) at once: (N, 8, 8)."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
@@ -290,15 +295,15 @@ def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
     # outward normal out = (dy, -dx): G = [[-dx2, dx1], [-dy2, dy1]] / det
     d1, d2 = d[:, _PREV], d
     det = d1[..., 1] * (-d2[..., 0]) - (-d1[..., 0]) * d2[..., 1]  # (N, 4)
-    g0 = np.stack([-d2[..., 0], -d2[..., 1]], axis=-1) / det[..., None]  # G[:, 0]: (N, 4, 2)
-    g1 = np.stack([d1[..., 0], d1[..., 1]], axis=-1) / det[..., None]  # G[:, 1]
-    # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2
-    M = np.zeros((n, 4, 2, 8))
-    corner = np.arange(4)
-    M[:, corner, :, _PREV] = np.swapaxes(g0, 0, 1)
-    M[:, corner, :, 4 + _PREV] = np.swapaxes(g0 * (0.5 * length[:, _PREV])[..., None], 0, 1)
-    M[:, corner, :, corner] += np.swapaxes(g1, 0, 1)
-    M[:, corner, :, 4 + corner] += np.swapaxes(g1 * (-0.5 * length)[..., None], 0, 1)
+    g0 = -d2 / det[..., None]  # G[:, 0]: (N, 4, 2)
+    g1 = d1 / det[..., None]  # G[:, 1]
+    # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2;
+    # M (N, 8, 8) flat: row 2 i + a, columns e1, 4 + e1 (from g0) and i, 4 + i (from g1)
+    M = np.zeros((n, 64))
+    M[:, _M_E1] = g0.reshape(n, 8)
+    M[:, _M_E1 + 4] = (g0 * (0.5 * length[:, _PREV])[..., None]).reshape(n, 8)
+    M[:, _M_E2] += g1.reshape(n, 8)  # (+=: 0 + x, as -0.0 becomes 0.0)
+    M[:, _M_E2 + 4] += (g1 * (-0.5 * length)[..., None]).reshape(n, 8)
     Mf = M.reshape(n, 8, 8)
     var = np.concatenate([np.full((n, 4), 1.0 / PROFILES), 1.0 / (length**2 * _SXX_T)], axis=1)
     cov = (Mf * var[:, None, :]) @ np.swapaxes(Mf, 1, 2)
