@@ -289,6 +289,15 @@ class MarkerPose:
 _EYE3 = np.eye(3)
 
 
+@functools.lru_cache(maxsize=1)
+def _jacobian_columns() -> int:
+    """The columns of ``cv2.projectPoints``'s Jacobian without distortion coefficients
+    (rvec, tvec, f, c, then the distortion's: 15 in OpenCV 4.x and 5.x)."""
+    _, jac = cv2.projectPoints(_object_points(1.0), np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                               _EYE3, None)
+    return int(np.asarray(jac).shape[1])
+
+
 def _gauss_newton(
     obj: np.ndarray, target: np.ndarray, W: np.ndarray, poses: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -301,13 +310,21 @@ def _gauss_newton(
     poses = np.array(poses, dtype=np.float64)
     m = poses.shape[0]
     ok = np.ones(m, dtype=bool)
-    proj = np.empty((m, 8))
+    # OpenCV writes each pose's projections and Jacobian into these (its output arguments of
+    # the returned shapes: no copies); J is the Jacobian's first 6 columns (rvec, tvec)
+    proj_buf = np.empty((m, 4, 1, 2))
+    jac_buf = np.empty((m, 8, _jacobian_columns()))
+    proj = proj_buf.reshape(m, 8)
     J = np.empty((m, 8, 6))
     for it in range(GN_STEPS + 1):
         for k in range(m):
-            p, jac = cv2.projectPoints(obj, poses[k, :3], poses[k, 3:], _EYE3, None)
-            proj[k] = p.reshape(8)
-            J[k] = jac[:, :6]
+            pk, jk = proj_buf[k], jac_buf[k]
+            p, jac = cv2.projectPoints(obj, poses[k, :3], poses[k, 3:], _EYE3, None, pk, jk)
+            if p is not pk:  # (a binding that returns new arrays)
+                pk[...] = np.asarray(p).reshape(pk.shape)
+            if jac is not jk:
+                jk[...] = jac
+        J[...] = jac_buf[:, :, :6]
         JtW = np.swapaxes(J, 1, 2) @ W
         info = JtW @ J
         r = target - proj
