@@ -139,27 +139,29 @@ def to_robot_frame(
     dR_tilt = rot_z(yaw) @ dRy @ OPTICAL_TO_HEAD
     t = mount.translation_m
     out: list[RobotObservation] = []
+    RT = R.T
     for det in detections:
         pc = np.asarray(det.point_cam_m, dtype=np.float64)
-        if not np.all(np.isfinite(pc)):
+        if not all(map(math.isfinite, pc.tolist())):
             continue
         p_head = R @ pc  # relative to the mount point
         p = t + p_head
-        rng = math.hypot(p[0], p[1])
+        x, y = p[:2].tolist()
+        rng = math.hypot(x, y)
         if rng < 1e-3:
             continue
-        Jp = np.array([[p[0] / rng, p[1] / rng, 0.0], [-p[1] / rng**2, p[0] / rng**2, 0.0]])
-        cov = Jp @ R @ det.cov_cam_m2 @ R.T @ Jp.T
+        Jp = np.array([[x / rng, y / rng, 0.0], [-y / rng**2, x / rng**2, 0.0]])
+        cov = Jp @ R @ det.cov_cam_m2 @ RT @ Jp.T
         if pan_std_rad:
-            dp = np.array([-p_head[1], p_head[0], 0.0])  # e_z x p_head
-            g = Jp @ dp
-            cov = cov + np.outer(g, g) * pan_std_rad**2
+            hx, hy = p_head[:2].tolist()
+            g = Jp @ np.array([-hy, hx, 0.0])  # e_z x p_head
+            cov = cov + g[:, None] * g * pan_std_rad**2  # (the outer product g g^T)
         if tilt_std_rad:
             g = Jp @ (dR_tilt @ pc)
-            cov = cov + np.outer(g, g) * tilt_std_rad**2
+            cov = cov + g[:, None] * g * tilt_std_rad**2
         out.append(
             RobotObservation(
-                rng, math.atan2(p[1], p[0]), 0.5 * (cov + cov.T), p, det.label, det.true_id,
+                rng, math.atan2(y, x), 0.5 * (cov + cov.T), p, det.label, det.true_id,
                 det.kind, det,
             )
         )

@@ -1,8 +1,8 @@
-"""The marker extractor's fast array code equals its plain transcription (reference_markers.py,
+"""The marker extractor's fast array code equals its plain transcription (reference_perception.py,
 the code of 27f46b3) bit for bit: edge-line refinement, the corner structures, the poses and
 the landmark points, on rendered scenes of 1-4 markers with corners perturbed from nothing to
 beyond the refinement's shift limit, markers on a blank patch (refinement fails), and pinhole
-and distorted lenses."""
+and distorted lenses; and the robot-frame observations."""
 
 from __future__ import annotations
 
@@ -16,8 +16,10 @@ from hypothesis import strategies as st
 
 from perception import refine
 from perception.camera import CameraModel
+from perception.detection import Detection
 from perception.markers import MarkerPose, estimate_marker_poses, landmark_point
-from tests.perception import reference_markers as ref
+from perception.robot_frame import HeadMount, to_robot_frame
+from tests.perception import reference_perception as ref
 
 W, H = 320, 240
 K = np.array([[300.0, 0.0, 159.5], [0.0, 302.0, 119.5], [0.0, 0.0, 1.0]])
@@ -172,3 +174,41 @@ def test_no_markers() -> None:
     want = ref.refine_corners_lines(gray, np.zeros((0, 4, 2)), LENSES["pinhole"], 8)
     assert _same(got[0], want[0]) and _same(got[1], want[1])
     assert estimate_marker_poses(np.zeros((0, 4, 2)), LENSES["pinhole"], 0.3, 0.3) == []
+
+
+finite = st.floats(-20.0, 20.0, allow_nan=False, allow_infinity=False)
+
+
+@given(st.lists(st.tuples(st.tuples(finite, finite, finite), st.integers(0, 2**31 - 1),
+                          st.sampled_from(["ok", "nan", "on_axis"])), max_size=5),
+       finite, st.floats(-1.0, 1.0), st.sampled_from([0.0, 0.01, 0.3]),
+       st.sampled_from([0.0, 0.02]),
+       st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0, 2), st.floats(-3, 3),
+                 st.floats(-0.5, 0.5)))
+@settings(max_examples=300, deadline=None)
+def test_robot_frame_equals_the_reference(dets: list, pan: float, tilt: float, pan_std: float,
+                                          tilt_std: float, mount_xyzyt: tuple) -> None:
+    """to_robot_frame: points, covariances (with and without the pan's and tilt's
+    uncertainty), skipped non-finite points and points on the pan axis."""
+    mount = HeadMount(*mount_xyzyt)
+    detections = []
+    for (x, y, z), seed, kind in dets:
+        a = np.random.default_rng(seed).normal(size=(3, 3))
+        point = np.array([x, y, z])
+        if kind == "nan":
+            point[seed % 3] = np.nan
+        elif kind == "on_axis":  # straight above or below the pan axis: skipped
+            R = mount.head_rotation(pan, tilt)
+            point = R.T @ (np.array([0.0, 0.0, z]) - mount.translation_m)
+        detections.append(Detection("marker", "DICT_6X6_250", seed % 50, point, a @ a.T,
+                                    np.zeros((4, 2)), 20.0))
+    got = to_robot_frame(detections, pan, tilt, mount, pan_std_rad=pan_std,
+                         tilt_std_rad=tilt_std)
+    want = ref.to_robot_frame(detections, pan, tilt, mount, pan_std_rad=pan_std,
+                              tilt_std_rad=tilt_std)
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        assert _same(a.range_m, b.range_m) and _same(a.bearing_rad, b.bearing_rad)
+        assert _same(a.covariance, b.covariance) and _same(a.point_robot_m, b.point_robot_m)
+        assert (a.label, a.true_id, a.kind, a.detection) == (b.label, b.true_id, b.kind,
+                                                             b.detection)

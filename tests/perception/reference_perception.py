@@ -1,16 +1,20 @@
-"""The marker extractor's numerical core as it was before its array operations were cut
-(perception.refine, perception.markers at 27f46b3), kept verbatim as the reference the fast code
-must equal bit for bit (tests/perception/test_perception_fastpaths.py)."""
+"""The perception's numerical core as it was before its array operations were cut
+(perception.refine, perception.markers, perception.robot_frame at 27f46b3), kept verbatim as the
+reference the fast code must equal bit for bit (tests/perception/test_perception_fastpaths.py)."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import cv2
 import numpy as np
 
 from perception.camera import CameraModel
+from perception.detection import Detection
+from perception.errors import SettingsError
 from perception.markers import GN_STEPS, MarkerPose, _object_points
+from perception.robot_frame import OPTICAL_TO_HEAD, HeadMount, RobotObservation, rot_z
 
 #: refinement passes (the second removes most of the dependence on OpenCV's integer corners:
 #: on rendered 18 px markers the corner noise falls from 0.08 to 0.025 px)
@@ -389,3 +393,57 @@ def landmark_point(
         d = pose.alt_tvec + R2 @ o - point
         cov = cov + pose.alt_probability * np.outer(d, d)
     return point, cov
+
+
+def to_robot_frame(
+    detections: Iterable[Detection],
+    pan_rad: float,
+    tilt_rad: float,
+    mount: HeadMount,
+    *,
+    pan_std_rad: float = 0.0,
+    tilt_std_rad: float = 0.0,
+) -> list[RobotObservation]:
+    """Detections (optical frame) -> observations in the robot frame (module docstring).
+
+    A detection with a non-finite point, or less than 1 mm from the pan axis horizontally (no
+    bearing), is skipped: callers count ``len(detections) - len(result)``."""
+    for name, v in (("pan_rad", pan_rad), ("tilt_rad", tilt_rad),
+                    ("pan_std_rad", pan_std_rad), ("tilt_std_rad", tilt_std_rad)):
+        if not math.isfinite(v):
+            raise SettingsError(f"must be finite, got {v}", key=name)
+    if pan_std_rad < 0 or tilt_std_rad < 0:
+        raise SettingsError("standard deviations must be >= 0", key="pan_std_rad")
+    R = mount.head_rotation(pan_rad, tilt_rad)
+    yaw = mount.yaw_rad + pan_rad
+    # d R / d tilt: Rz * d(Ry(-(t0 + t)))/dt * C
+    c, s = math.cos(-(mount.tilt_rad + tilt_rad)), math.sin(-(mount.tilt_rad + tilt_rad))
+    dRy = -np.array([[-s, 0.0, c], [0.0, 0.0, 0.0], [-c, 0.0, -s]])
+    dR_tilt = rot_z(yaw) @ dRy @ OPTICAL_TO_HEAD
+    t = mount.translation_m
+    out: list[RobotObservation] = []
+    for det in detections:
+        pc = np.asarray(det.point_cam_m, dtype=np.float64)
+        if not np.all(np.isfinite(pc)):
+            continue
+        p_head = R @ pc  # relative to the mount point
+        p = t + p_head
+        rng = math.hypot(p[0], p[1])
+        if rng < 1e-3:
+            continue
+        Jp = np.array([[p[0] / rng, p[1] / rng, 0.0], [-p[1] / rng**2, p[0] / rng**2, 0.0]])
+        cov = Jp @ R @ det.cov_cam_m2 @ R.T @ Jp.T
+        if pan_std_rad:
+            dp = np.array([-p_head[1], p_head[0], 0.0])  # e_z x p_head
+            g = Jp @ dp
+            cov = cov + np.outer(g, g) * pan_std_rad**2
+        if tilt_std_rad:
+            g = Jp @ (dR_tilt @ pc)
+            cov = cov + np.outer(g, g) * tilt_std_rad**2
+        out.append(
+            RobotObservation(
+                rng, math.atan2(p[1], p[0]), 0.5 * (cov + cov.T), p, det.label, det.true_id,
+                det.kind, det,
+            )
+        )
+    return out
