@@ -51,7 +51,11 @@ _PHASE = np.array([np.pi, np.pi / 2])  # sin(a + pi) = -sin a, sin(a + pi / 2) =
 #: (M K, 3): (t_k, u_m, 1), sample by sample
 _TU1 = np.column_stack([np.tile(_T, SAMPLES), np.repeat(_U, PROFILES),
                         np.ones(PROFILES * SAMPLES)])
-_DIST_COL = _DIST[:, None]
+#: the crossings (M - 1) by distance from the middle, the lower first when as near; a
+#: crossing's rank in that order (M - 1, 1); the crossing of each rank, and 0 for "none"
+_BY_DIST = np.argsort(_DIST, kind="stable")
+_RANK_COL = np.argsort(_BY_DIST, kind="stable")[:, None]
+_J_OF_RANK = np.append(_BY_DIST, 0)
 
 
 def refine_corners_lines(
@@ -128,8 +132,10 @@ def _refine_once(
     above = prof >= level
     # per profile, the dark->light half-way crossing nearest the middle
     trans = above[1:] > above[:-1]  # (M - 1, P): below, then above
-    j = np.where(trans, _DIST_COL, np.inf).argmin(axis=0)
-    valid = trans.any(axis=0) & ((light - dark) > MIN_CONTRAST)
+    # (the crossing of least rank: nearest the middle, the lower of two as near; none: 0)
+    rank = np.where(trans, _RANK_COL, SAMPLES - 1).min(axis=0)
+    j = _J_OF_RANK[rank]
+    valid = (rank < SAMPLES - 1) & ((light - dark) > MIN_CONTRAST)
     at = j * p_count + _rows(p_count, 1)  # flat index of sample j of each profile
     flat = prof.reshape(-1)
     lo = flat[at]
