@@ -493,6 +493,12 @@ def landmark_point(
     return point, cov
 
 
+def _range(point: np.ndarray) -> float:
+    """``Detection.range_m`` of a point (3,) (:func:`polar_camera`'s, without the angles)."""
+    x, y, z = point.tolist()
+    return math.sqrt(x * x + y * y + z * z)
+
+
 class MarkerExtractor:
     """``extract(frame) -> Extraction`` of fiducial markers.
 
@@ -609,7 +615,7 @@ class MarkerExtractor:
                     reason = "small"
                 elif pose.reprojection_error_px > s.max_reprojection_error_px:
                     reason = "reprojection"
-                elif det.range_m > s.max_range_m:
+                elif _range(point) > s.max_range_m:
                     reason = "range"
                 if reason is None:
                     accepted.append(det)

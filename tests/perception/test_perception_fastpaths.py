@@ -212,3 +212,12 @@ def test_robot_frame_equals_the_reference(dets: list, pan: float, tilt: float, p
         assert _same(a.covariance, b.covariance) and _same(a.point_robot_m, b.point_robot_m)
         assert (a.label, a.true_id, a.kind, a.detection) == (b.label, b.true_id, b.kind,
                                                              b.detection)
+
+
+@given(st.tuples(finite, finite, finite))
+def test_range_is_the_detections(point: tuple) -> None:
+    from perception.detection import polar_camera
+    from perception.markers import _range
+
+    p = np.array(point)
+    assert _same(_range(p), polar_camera(p)[0])
