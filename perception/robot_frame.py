@@ -133,10 +133,11 @@ def to_robot_frame(
         raise SettingsError("standard deviations must be >= 0", key="pan_std_rad")
     R = mount.head_rotation(pan_rad, tilt_rad)
     yaw = mount.yaw_rad + pan_rad
-    # d R / d tilt: Rz * d(Ry(-(t0 + t)))/dt * C
-    c, s = math.cos(-(mount.tilt_rad + tilt_rad)), math.sin(-(mount.tilt_rad + tilt_rad))
-    dRy = -np.array([[-s, 0.0, c], [0.0, 0.0, 0.0], [-c, 0.0, -s]])
-    dR_tilt = rot_z(yaw) @ dRy @ OPTICAL_TO_HEAD
+    dR_tilt = None
+    if tilt_std_rad:  # d R / d tilt: Rz * d(Ry(-(t0 + t)))/dt * C
+        c, s = math.cos(-(mount.tilt_rad + tilt_rad)), math.sin(-(mount.tilt_rad + tilt_rad))
+        dRy = -np.array([[-s, 0.0, c], [0.0, 0.0, 0.0], [-c, 0.0, -s]])
+        dR_tilt = rot_z(yaw) @ dRy @ OPTICAL_TO_HEAD
     t = mount.translation_m
     out: list[RobotObservation] = []
     RT = R.T
@@ -156,7 +157,7 @@ def to_robot_frame(
             hx, hy = p_head[:2].tolist()
             g = Jp @ np.array([-hy, hx, 0.0])  # e_z x p_head
             cov = cov + g[:, None] * g * pan_std_rad**2  # (the outer product g g^T)
-        if tilt_std_rad:
+        if dR_tilt is not None:
             g = Jp @ (dR_tilt @ pc)
             cov = cov + g[:, None] * g * tilt_std_rad**2
         out.append(
