@@ -316,10 +316,11 @@ def _gauss_newton(
     jac_buf = np.empty((m, 8, _jacobian_columns()))
     proj = proj_buf.reshape(m, 8)
     J = np.empty((m, 8, 6))
+    # per pose: its rvec and tvec (views of poses, updated in place) and its outputs
+    views = [(poses[k, :3], poses[k, 3:], proj_buf[k], jac_buf[k]) for k in range(m)]
     for it in range(GN_STEPS + 1):
-        for k in range(m):
-            pk, jk = proj_buf[k], jac_buf[k]
-            p, jac = cv2.projectPoints(obj, poses[k, :3], poses[k, 3:], _EYE3, None, pk, jk)
+        for rk, tk, pk, jk in views:
+            p, jac = cv2.projectPoints(obj, rk, tk, _EYE3, None, pk, jk)
             if p is not pk:  # (a binding that returns new arrays)
                 pk[...] = np.asarray(p).reshape(pk.shape)
             if jac is not jk:
