@@ -483,14 +483,13 @@ def landmark_point(
     point = pose.tvec + R @ o
     G = np.zeros((3, 6))
     G[:, 3:] = _EYE3
-    if axis_offset_m:
-        for k in range(3):
-            G[:, k] = dR[k].reshape(3, 3) @ o
+    if axis_offset_m:  # column k: d(R o)/d rvec_k, the three at once
+        G[:, :3] = (dR.reshape(3, 3, 3) @ o).T
     cov = G @ pose.cov_pose @ G.T
     if include_ambiguity and pose.alt_rvec is not None and pose.alt_tvec is not None:
         R2, _ = cv2.Rodrigues(pose.alt_rvec)
         d = pose.alt_tvec + R2 @ o - point
-        cov = cov + pose.alt_probability * np.outer(d, d)
+        cov = cov + pose.alt_probability * (d[:, None] * d)  # (the outer product d d^T)
     return point, cov
 
 
