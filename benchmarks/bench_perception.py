@@ -3,6 +3,7 @@
 
     .venv/bin/python benchmarks/bench_perception.py [--frames F] [--repeat N] [--accuracy]
     .venv/bin/python benchmarks/bench_perception.py --log FIELD.mcap [--every K] [--repeat N]
+        [--parts]
 
 Frames: the yard of bench_render.py rendered along the robot's loop with the default effects,
 encoded as JPEG (quality 90) once. Timed: decode only (baseline); decode + marker extraction
@@ -18,6 +19,9 @@ the extractor's own Python: refinement, poses, covariances), and of the blob ext
 each also as a ratio to ``detectMarkers`` (timed in turn on each frame, so the ratios hold
 on a machine whose speed changes; to compare with another checkout, run this script with
 ``PYTHONPATH=<its root>`` and compare the ratios).
+
+``--parts`` (with ``--log``) also times the extractor's array code part by part against its
+reference (the code of 27f46b3 kept in tests/perception/reference_perception.py), in turn.
 
 ``--accuracy`` also prints, per corner refinement, the corner error against the renderer's
 truth (150 random single-post scenes, markers >= 20 px seen within 60 degrees, clean and
@@ -139,7 +143,7 @@ def accuracy(model: CameraModel) -> None:
               f"(fitted marker/square ratio {ratio:.3f})")
 
 
-def bench_log(path: Path, every: int, repeats: int) -> None:
+def bench_log(path: Path, every: int, repeats: int, parts: bool = False) -> None:
     """The ``--log`` figures (module docstring)."""
     import json
 
@@ -198,6 +202,57 @@ def bench_log(path: Path, every: int, repeats: int) -> None:
           f"(accepted or gated); best of {repeats}, 1 OpenCV thread, CPU ms a frame")
     for name, ms in rows:
         print(f"{name:36s} {ms:8.3f} {ms / best[1]:6.2f}x detectMarkers")
+    if parts:
+        bench_parts(markers, grey, repeats)
+
+
+def bench_parts(markers: MarkerExtractor, grey: list[np.ndarray], repeats: int) -> None:
+    """``--parts``: the extractor's array code against its reference (the code of 27f46b3,
+    tests/perception/reference_perception.py), part by part on the log's markers, in turn."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo's tests/
+    from perception import refine
+    from perception.markers import estimate_marker_poses, landmark_point, normalize_detections
+    from tests.perception import reference_perception as ref
+
+    cam, s = markers.camera, markers.settings
+    modules = markers._modules[s.dictionaries[0]]
+    det = markers._detectors[0][1]
+    found = [normalize_detections(*det.detectMarkers(g)[:2])[0] for g in grey]
+    frames = [(g, c) for g, c in zip(grey, found) if len(c)]
+    done = [(g, refine.refine_corners_lines(g, c, cam, modules)[0]) for g, c in frames]
+    structures = [refine.line_corner_covariances(c) for _, c in done]
+    poses = [p for (_, c), st in zip(done, structures) for p in
+             estimate_marker_poses(c, cam, s.marker_side_m, s.corner_sigma_px, st)
+             if p is not None]
+    side, sigma, off = s.marker_side_m, s.corner_sigma_px, s.axis_offset_m
+    pairs: list[tuple[str, Callable[[], object], Callable[[], object]]] = [
+        ("edge-line refinement (2 passes)",
+         lambda: [ref.refine_corners_lines(g, c, cam, modules) for g, c in frames],
+         lambda: [refine.refine_corners_lines(g, c, cam, modules) for g, c in frames]),
+        ("corner structures",
+         lambda: [ref.line_corner_covariances(c) for _, c in done],
+         lambda: [refine.line_corner_covariances(c) for _, c in done]),
+        ("poses (IPPE, Gauss-Newton, covariance)",
+         lambda: [ref.estimate_marker_poses(c, cam, side, sigma, st)
+                  for (_, c), st in zip(done, structures)],
+         lambda: [estimate_marker_poses(c, cam, side, sigma, st)
+                  for (_, c), st in zip(done, structures)]),
+        ("landmark points",
+         lambda: [ref.landmark_point(p, off) for p in poses],
+         lambda: [landmark_point(p, off) for p in poses]),
+    ]
+    best = [[float("inf")] * 2 for _ in pairs]
+    for _ in range(repeats):
+        for k, (_, *fns) in enumerate(pairs):
+            for side_k, fn in enumerate(fns):
+                c0 = time.process_time()
+                fn()
+                best[k][side_k] = min(best[k][side_k], time.process_time() - c0)
+    n = len(grey)
+    print(f"the extractor's parts, reference (27f46b3) / now, CPU ms a frame (of all {n}), "
+          f"best of {repeats}, timed in turn:")
+    for (name, *_), (a, b) in zip(pairs, best):
+        print(f"  {name:40s} {a / n * 1e3:7.3f} {b / n * 1e3:7.3f}  ({b / a:.2f}x)")
 
 
 def _at_least_2(text: str) -> int:
@@ -217,12 +272,14 @@ def main() -> None:
     ap.add_argument("--accuracy", action="store_true")
     ap.add_argument("--log", type=Path, metavar="FIELD.mcap",
                     help="time the extractors on this field log's frames instead")
+    ap.add_argument("--parts", action="store_true",
+                    help="with --log: the extractor's parts against their reference code")
     ap.add_argument("--every", type=int, default=1, metavar="K",
                     help="with --log: every K-th frame (default 1)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     if args.log is not None:
-        bench_log(args.log, max(1, args.every), args.repeat)
+        bench_log(args.log, max(1, args.every), args.repeat, args.parts)
         return
     renderer = Renderer(yard(), seed=2)
     jpegs = []
