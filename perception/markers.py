@@ -289,6 +289,15 @@ class MarkerPose:
 _EYE3 = np.eye(3)
 
 
+@functools.lru_cache(maxsize=1)
+def _jacobian_columns() -> int:
+    """The columns of ``cv2.projectPoints``'s Jacobian without distortion coefficients
+    (rvec, tvec, f, c, then the distortion's: 15 in OpenCV 4.x and 5.x)."""
+    _, jac = cv2.projectPoints(_object_points(1.0), np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                               _EYE3, None)
+    return int(np.asarray(jac).shape[1])
+
+
 def _gauss_newton(
     obj: np.ndarray, target: np.ndarray, W: np.ndarray, poses: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -301,13 +310,22 @@ def _gauss_newton(
     poses = np.array(poses, dtype=np.float64)
     m = poses.shape[0]
     ok = np.ones(m, dtype=bool)
-    proj = np.empty((m, 8))
+    # OpenCV writes each pose's projections and Jacobian into these (its output arguments of
+    # the returned shapes: no copies); J is the Jacobian's first 6 columns (rvec, tvec)
+    proj_buf = np.empty((m, 4, 1, 2))
+    jac_buf = np.empty((m, 8, _jacobian_columns()))
+    proj = proj_buf.reshape(m, 8)
     J = np.empty((m, 8, 6))
+    # per pose: its rvec and tvec (views of poses, updated in place) and its outputs
+    views = [(poses[k, :3], poses[k, 3:], proj_buf[k], jac_buf[k]) for k in range(m)]
     for it in range(GN_STEPS + 1):
-        for k in range(m):
-            p, jac = cv2.projectPoints(obj, poses[k, :3], poses[k, 3:], _EYE3, None)
-            proj[k] = p.reshape(8)
-            J[k] = jac[:, :6]
+        for rk, tk, pk, jk in views:
+            p, jac = cv2.projectPoints(obj, rk, tk, _EYE3, None, pk, jk)
+            if p is not pk:  # (a binding that returns new arrays)
+                pk[...] = np.asarray(p).reshape(pk.shape)
+            if jac is not jk:
+                jk[...] = jac
+        J[...] = jac_buf[:, :, :6]
         JtW = np.swapaxes(J, 1, 2) @ W
         info = JtW @ J
         r = target - proj
@@ -368,19 +386,22 @@ def estimate_marker_poses(
     n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
     obj = _object_points(side_m)
     owner: list[int] = []
-    starts: list[np.ndarray] = []
+    r_starts: list[np.ndarray] = []
+    t_starts: list[np.ndarray] = []
     for i in range(N):
         try:
             count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
                 obj, n[i].reshape(4, 1, 2), _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         except cv2.error:
             continue
-        for k in range(int(count)):
-            owner.append(i)
-            starts.append(np.concatenate([np.asarray(rvecs[k]).reshape(3),
-                                          np.asarray(tvecs[k]).reshape(3)]))
-    if not starts:
+        count = int(count)
+        owner += [i] * count
+        r_starts += rvecs[:count]
+        t_starts += tvecs[:count]
+    if not owner:
         return out
+    starts = np.concatenate([np.array(r_starts, dtype=np.float64).reshape(-1, 3),
+                             np.array(t_starts, dtype=np.float64).reshape(-1, 3)], axis=1)
     # weights: the inverse covariance of the normalised corners, per unit sigma^2:
     # cov_n = A^-1 S A^-T with A block-diagonal (A_i = d px / d normalised), so W = A^T S^-1 A
     A = camera.pixel_jacobian(n.reshape(-1, 2)).reshape(N, 4, 2, 2)
@@ -407,13 +428,15 @@ def estimate_marker_poses(
     if own.size == 0:
         return out
     poses, info, cost, proj, ok = _gauss_newton(obj, n.reshape(N, 8)[own], W[own],
-                                                np.array(starts)[keep])
+                                                starts[keep])
     ok &= poses[:, 5] > 0
     # per marker its fits, the better (lower cost) first
     fits: list[list[int]] = [[] for _ in range(N)]
-    for f in np.nonzero(ok)[0]:
-        fits[own[f]].append(int(f))
-    best = np.array([sorted(f, key=lambda j: cost[j])[0] for f in fits if f], dtype=np.int64)
+    for f, i in zip(np.nonzero(ok)[0].tolist(), own[ok].tolist()):
+        fits[i].append(f)
+    cost_of = cost.tolist().__getitem__
+    orders = [sorted(f, key=cost_of) for f in fits]
+    best = np.array([o[0] for o in orders if o], dtype=np.int64)
     if best.size == 0:
         return out
     info_b = info[best] / corner_sigma_px**2
@@ -426,10 +449,11 @@ def estimate_marker_poses(
     who = own[best]
     reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
     rms = np.sqrt((reproj * reproj).sum(axis=2).sum(axis=1) * 0.25)  # RMS of the 4
-    for b, i in enumerate(who):
-        if not good[b]:
+    rms_l = rms.tolist()
+    for b, (i, g) in enumerate(zip(who.tolist(), good.tolist())):
+        if not g:
             continue
-        order = sorted(fits[i], key=lambda j: cost[j])
+        order = orders[i]
         pose = poses[order[0]]
         alt_r = alt_t = None
         p_alt = 0.0
@@ -437,7 +461,7 @@ def estimate_marker_poses(
             d_chi2 = (cost[order[1]] - cost[order[0]]) / corner_sigma_px**2
             p_alt = 1.0 / (1.0 + math.exp(min(0.5 * d_chi2, 700.0)))
             alt_r, alt_t = poses[order[1], :3].copy(), poses[order[1], 3:].copy()
-        out[i] = MarkerPose(pose[:3].copy(), pose[3:].copy(), cov[b], float(rms[b]),
+        out[i] = MarkerPose(pose[:3].copy(), pose[3:].copy(), cov[b], rms_l[b],
                             alt_r, alt_t, p_alt)
     return out
 
@@ -459,15 +483,20 @@ def landmark_point(
     point = pose.tvec + R @ o
     G = np.zeros((3, 6))
     G[:, 3:] = _EYE3
-    if axis_offset_m:
-        for k in range(3):
-            G[:, k] = dR[k].reshape(3, 3) @ o
+    if axis_offset_m:  # column k: d(R o)/d rvec_k, the three at once
+        G[:, :3] = (dR.reshape(3, 3, 3) @ o).T
     cov = G @ pose.cov_pose @ G.T
     if include_ambiguity and pose.alt_rvec is not None and pose.alt_tvec is not None:
         R2, _ = cv2.Rodrigues(pose.alt_rvec)
         d = pose.alt_tvec + R2 @ o - point
-        cov = cov + pose.alt_probability * np.outer(d, d)
+        cov = cov + pose.alt_probability * (d[:, None] * d)  # (the outer product d d^T)
     return point, cov
+
+
+def _range(point: np.ndarray) -> float:
+    """``Detection.range_m`` of a point (3,) (:func:`polar_camera`'s, without the angles)."""
+    x, y, z = point.tolist()
+    return math.sqrt(x * x + y * y + z * z)
 
 
 class MarkerExtractor:
@@ -586,7 +615,7 @@ class MarkerExtractor:
                     reason = "small"
                 elif pose.reprojection_error_px > s.max_reprojection_error_px:
                     reason = "reprojection"
-                elif det.range_m > s.max_range_m:
+                elif _range(point) > s.max_range_m:
                     reason = "range"
                 if reason is None:
                     accepted.append(det)

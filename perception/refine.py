@@ -18,6 +18,8 @@ real ChArUco photos, against OpenCV's refinements.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -38,6 +40,7 @@ MAX_SHIFT_MODULES = 0.5
 
 _U = np.linspace(-1.0, 1.0, SAMPLES)  # samples along a profile, in half search ranges
 _T = np.linspace(EDGE_MARGIN, 1.0 - EDGE_MARGIN, PROFILES)  # profiles along an edge
+_DU = float(_U[1] - _U[0])  # the sample spacing, in half search ranges
 _SXX_T = float(np.sum((_T - _T.mean()) ** 2))
 _NEXT = np.array([1, 2, 3, 0])  # the next corner (clockwise)
 _PREV = np.array([3, 0, 1, 2])
@@ -45,8 +48,14 @@ _MID = SAMPLES // 2
 _DIST = np.abs(np.arange(SAMPLES - 1) + 0.5 - _MID)  # a crossing's distance from the middle
 _FLIP = np.array([1.0, -1.0])
 _PHASE = np.array([np.pi, np.pi / 2])  # sin(a + pi) = -sin a, sin(a + pi / 2) = cos a
-#: (K M, 2): (t_k, u_m) of each sample, profile by profile
-_TU = np.column_stack([np.repeat(_T, SAMPLES), np.tile(_U, PROFILES)])
+#: (M K, 3): (t_k, u_m, 1), sample by sample
+_TU1 = np.column_stack([np.tile(_T, SAMPLES), np.repeat(_U, PROFILES),
+                        np.ones(PROFILES * SAMPLES)])
+#: the crossings (M - 1) by distance from the middle, the lower first when as near; a
+#: crossing's rank in that order (M - 1, 1); the crossing of each rank, and 0 for "none"
+_BY_DIST = np.argsort(_DIST, kind="stable")
+_RANK_COL = np.argsort(_BY_DIST, kind="stable")[:, None]
+_J_OF_RANK = np.append(_BY_DIST, 0)
 
 
 def refine_corners_lines(
@@ -69,6 +78,13 @@ def refine_corners_lines(
     for _ in range(passes - 1):
         if not ok.any():
             break
+        if ok.all():
+            again, ok2 = _refine_once(gray, result, start, camera, modules)
+            if ok2.all():
+                result = again
+            else:
+                result[ok2] = again[ok2]
+            continue
         again, ok2 = _refine_once(gray, result[ok], start[ok], camera, modules)
         idx = np.nonzero(ok)[0]
         result[idx[ok2]] = again[ok2]
@@ -79,7 +95,9 @@ def _refine_once(
     gray: np.ndarray, c: np.ndarray, origin: np.ndarray, camera: CameraModel, modules: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass from corners ``c``; the shift limit is measured from ``origin``. All edges of
-    all markers in one array pass (N markers: 4 N edges, 4 N K profiles, one ``cv2.remap``)."""
+    all markers in one array pass (N markers: 4 N edges, 4 N K profiles, one ``cv2.remap``).
+    (Few array operations: each costs ~1-3 us at a frame's few markers; the same floating-point
+    operations in the same order as a plain transcription, tests/perception's reference.)"""
     n = c.shape[0]
     if n == 0:
         return c.copy(), np.zeros(0, dtype=bool)
@@ -90,80 +108,129 @@ def _refine_once(
     d = edge / np.maximum(length, 1e-9)[:, :, None]
     out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
     half = np.minimum(np.maximum(0.7 * module, 1.5), 4.0)  # (N,)
-    base = c[:, :, None, :] + _T[:, None] * edge[:, :, None, :]  # (N, 4, K, 2)
-    # the samples c + t_k edge + u_m half out, (N, 4, K M, 2), as one product
-    axes = np.empty((n, 4, 2, 2))
+    # the profiles' centres c + t_k edge, coordinate-major (N, 4, 2, K): the edge points
+    # are computed and fitted in this layout (long inner loops, the same operations)
+    base = c[..., None] + edge[..., None] * _T  # (N, 4, 2, K)
+    # the samples c + t_k edge + u_m half out, (N, 4, M K, 2), as one product with c in it
+    # ([t, u, 1] @ [edge; out half; c]: the same sums of products in the same order)
+    axes = np.empty((n, 4, 3, 2))
     axes[:, :, 0] = edge
     axes[:, :, 1] = out * half[:, None, None]
-    pts = c[:, :, None, :] + _TU @ axes
+    axes[:, :, 2] = c
+    pts = _TU1 @ axes
     # uint8 sampling rounds to a grey level: < 0.01 px on an edge of 50 grey levels per px
-    prof = cv2.remap(gray, pts.astype(np.float32).reshape(n * 4 * PROFILES, SAMPLES, 2), None,
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    prof = prof.reshape(n * 4 * PROFILES, SAMPLES).astype(np.float64)
-    dark = prof[:, : _MID + 1].min(axis=1)
-    light = prof[:, _MID:].max(axis=1)
+    # sampled sample-major, (M, P) with P = 4 N K profiles: the per-profile steps below are
+    # then operations on rows of P (the profiles' order is edge by edge, as ever)
+    p_count = n * 4 * PROFILES
+    grid = np.ascontiguousarray(
+        pts.reshape(4 * n, SAMPLES, PROFILES, 2).transpose(1, 0, 2, 3), dtype=np.float32)
+    prof = cv2.remap(gray, grid.reshape(SAMPLES, p_count, 2), None, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    dark = prof[: _MID + 1].min(axis=0)
+    light = prof[_MID:].max(axis=0)
     level = 0.5 * (dark + light)
-    above = prof >= level[:, None]
+    above = prof >= level
     # per profile, the dark->light half-way crossing nearest the middle
-    trans = above[:, 1:] > above[:, :-1]  # (P, M - 1): below, then above
-    j = np.where(trans, _DIST, np.inf).argmin(axis=1)
-    valid = trans.any(axis=1) & ((light - dark) > MIN_CONTRAST)
-    rows = np.arange(j.size)
-    lo = prof[rows, j]
-    hi = prof[rows, j + 1]
+    trans = above[1:] > above[:-1]  # (M - 1, P): below, then above
+    # (the crossing of least rank: nearest the middle, the lower of two as near; none: 0)
+    rank = np.where(trans, _RANK_COL, SAMPLES - 1).min(axis=0)
+    j = _J_OF_RANK[rank]
+    valid = (rank < SAMPLES - 1) & ((light - dark) > MIN_CONTRAST)
+    at = j * p_count + _rows(p_count, 1)  # flat index of sample j of each profile
+    flat = prof.reshape(-1)
+    lo = flat[at]
+    hi = flat[at + p_count]
     step = hi > lo  # always so at a crossing
     frac = np.where(step, (level - lo) / np.where(step, hi - lo, 1.0), 0.5)
-    cross = ((_U[j] + frac * (_U[1] - _U[0])).reshape(n, 4, PROFILES)
+    cross = ((_U[j] + frac * _DU).reshape(n, 4, PROFILES)
              * half[:, None, None])  # (N, 4, K) px along the outward normal
     valid = valid.reshape(n, 4, PROFILES)
-    ok &= (valid.sum(axis=2) >= 4).all(axis=1)
-    edge_px = base + cross[..., None] * out[:, :, None, :]
-    use = valid & ok[:, None, None]
+    counts = valid.sum(axis=2)  # (N, 4)
+    ok &= (counts >= 4).all(axis=1)
+    edge_px = base + cross[:, :, None, :] * out[..., None]  # (N, 4, 2, K)
+    all_ok = bool(ok.all())
+    use = valid if all_ok else valid & ok[:, None, None]
     if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
-        norm_pts = camera.normalize(edge_px.reshape(-1, 2)).reshape(n, 4, PROFILES, 2)
+        # CameraModel.normalize's pinhole branch, the same operations on every point
+        norm_pts = (edge_px - camera._c[:, None]) / camera._f[:, None]
     else:  # only the used points through the lens's iteration
-        norm_pts = np.zeros((n, 4, PROFILES, 2))
+        norm_pts = np.zeros((n, 4, 2, PROFILES))
         if use.any():
-            norm_pts[use] = camera.normalize(edge_px[use])
-    normal, offset, fit_ok = _fit_lines(norm_pts, use, 0.5 * (camera.fx + camera.fy))
+            np.swapaxes(norm_pts, 2, 3)[use] = camera.normalize(
+                np.swapaxes(edge_px, 2, 3)[use])
+    if not all_ok:
+        counts = use.sum(axis=2)
+    normal, offset, fit_ok = _fit_lines_t(norm_pts, use, 0.5 * (camera.fx + camera.fy),
+                                          counts)
     ok &= fit_ok.all(axis=1)
     # corner i joins edge i-1 (ending there) and edge i (starting there)
-    n1, c1 = normal[:, _PREV], offset[:, _PREV]
-    det = n1[..., 0] * normal[..., 1] - n1[..., 1] * normal[..., 0]  # (N, 4)
+    nx, ny = normal[..., 0], normal[..., 1]
+    n1 = normal[:, _PREV]
+    n1x, n1y = n1[..., 0], n1[..., 1]
+    c1 = offset[:, _PREV]
+    det = n1x * ny - n1y * nx  # (N, 4)
     apart = np.abs(det) > 1e-6
     ok &= apart.all(axis=1)
     safe = np.where(apart, det, 1.0)
     xy = np.empty((n, 4, 2))
-    xy[..., 0] = (c1 * normal[..., 1] - offset * n1[..., 1]) / safe
-    xy[..., 1] = (n1[..., 0] * offset - normal[..., 0] * c1) / safe
-    result = c.copy()
-    if ok.any():
-        refined = camera.project_normalized(xy[ok].reshape(-1, 2))
-        refined = refined.reshape(-1, 4, 2)
+    xy[..., 0] = (c1 * ny - offset * n1y) / safe
+    xy[..., 1] = (n1x * offset - nx * c1) / safe
+    if not ok.any():
+        return c.copy(), ok
+    all_ok = bool(ok.all())
+    if all_ok:
+        refined = _project_corners(camera, xy)
+        moved = refined - origin
+        limit = MAX_SHIFT_MODULES * module + 0.5
+    else:
+        refined = _project_corners(camera, xy[ok])
         moved = refined - origin[ok]
-        shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
-        good = np.isfinite(refined).all(axis=(1, 2)) & (
-            shift <= MAX_SHIFT_MODULES * module[ok] + 0.5
-        )
-        idx = np.nonzero(ok)[0]
-        if good.all():
-            result[idx] = refined
-        else:
-            ok[idx[~good]] = False
-            result[idx[good]] = refined[good]
+        limit = MAX_SHIFT_MODULES * module[ok] + 0.5
+    shift = np.sqrt((moved * moved).sum(axis=2)).max(axis=1)
+    good = np.isfinite(refined).all(axis=(1, 2)) & (shift <= limit)
+    if all_ok and good.all():
+        return refined, ok
+    result = c.copy()
+    idx = np.nonzero(ok)[0]
+    if good.all():
+        result[idx] = refined
+    else:
+        ok[idx[~good]] = False
+        result[idx[good]] = refined[good]
     return result, ok
 
 
-def _tls(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total-least-squares lines of points ``p`` (..., K, 2) with 0/1 weights ``w`` (..., K):
-    unit normals (..., 2) and offsets (...,) of ``normal . x = c``."""
-    wf = w.astype(np.float64)[..., None]
-    centre = (p * wf).sum(axis=-2) / np.maximum(wf.sum(axis=-2), 1.0)
-    dd = (p - centre[..., None, :]) * wf
-    sq = dd * dd
-    sxx = sq[..., 0].sum(axis=-1)
-    syy = sq[..., 1].sum(axis=-1)
-    sxy = (dd[..., 0] * dd[..., 1]).sum(axis=-1)
+def _project_corners(camera: CameraModel, xy: np.ndarray) -> np.ndarray:
+    """(M, 4, 2) normalised corners -> pixels (:meth:`CameraModel.project_normalized`; a
+    pinhole's affine map applied in place of its reshapes, the same operations)."""
+    if camera.is_pinhole:
+        return xy * camera._f + camera._c
+    return camera.project_normalized(xy.reshape(-1, 2)).reshape(-1, 4, 2)
+
+
+@functools.lru_cache(maxsize=64)
+def _rows(count: int, stride: int) -> np.ndarray:
+    """(count,) ``arange(count) * stride`` (read-only: shared)."""
+    a = np.arange(count) * stride
+    a.flags.writeable = False
+    return a
+
+
+def _tls_t(
+    p: np.ndarray, w: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Total-least-squares lines of points ``p`` (..., 2, K) (coordinate-major) with 0/1
+    weights ``w`` (..., K) of ``counts`` (...,) ones each: unit normals (..., 2) and offsets
+    (...,) of ``normal . x = c``. The centre's sums run point after point (as numpy sums a
+    point-major (..., K, 2) array over its points), the moments' pairwise (as it sums a row)."""
+    wf = w.astype(np.float64)[..., None, :]
+    centre = np.cumsum(p * wf, axis=-1)[..., -1] / np.maximum(counts, 1)[..., None]
+    dd = (p - centre[..., None]) * wf
+    mom = np.empty(dd.shape[:-2] + (3, dd.shape[-1]))
+    np.multiply(dd, dd, out=mom[..., :2, :])
+    np.multiply(dd[..., 0, :], dd[..., 1, :], out=mom[..., 2, :])
+    s = mom.sum(axis=-1)
+    sxx, syy, sxy = s[..., 0], s[..., 1], s[..., 2]
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis
     normal = np.sin(theta[..., None] + _PHASE)  # (-sin, cos)
     return normal, (normal * centre).sum(axis=-1)
@@ -174,19 +241,31 @@ def _fit_lines(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per edge: the line, refitted once without the outliers (residual > max(3 MAD,
     0.3 px)); ``ok`` False when fewer than 4 points remain or the inliers' RMS distance
-    exceeds 0.5 px."""
-    normal, c = _tls(p, valid)
-    r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
+    exceeds 0.5 px. Points ``p`` (..., K, 2)."""
+    return _fit_lines_t(np.swapaxes(p, -1, -2), valid, px_per_unit, valid.sum(axis=-1))
+
+
+def _fit_lines_t(
+    p: np.ndarray, valid: np.ndarray, px_per_unit: float, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_fit_lines` of coordinate-major points ``p`` (..., 2, K), ``counts`` =
+    ``valid.sum(axis=-1)``."""
+    px, py = p[..., 0, :], p[..., 1, :]
+    normal, c = _tls_t(p, valid, counts)
+    r = np.abs(px * normal[..., 0, None] + py * normal[..., 1, None] - c[..., None]) \
+        * px_per_unit
     r_in = np.where(valid, r, np.inf)
-    counts = valid.sum(axis=-1)
-    srt = np.sort(r_in, axis=-1).reshape(-1, r.shape[-1])
-    med = srt[np.arange(srt.shape[0]), (np.maximum(counts - 1, 0) // 2).reshape(-1)]
+    k = r.shape[-1]
+    srt = np.sort(r_in, axis=-1).reshape(-1)
+    med = srt[_rows(counts.size, k) + (np.maximum(counts - 1, 0) // 2).reshape(-1)]
     tol = np.maximum(3.0 * 1.4826 * med.reshape(counts.shape), 0.3)
     w = valid & (r_in <= tol[..., None])
-    if not np.array_equal(w, valid):  # else the refit is the first fit
-        normal, c = _tls(p, w)
-        r = np.abs((p * normal[..., None, :]).sum(axis=-1) - c[..., None]) * px_per_unit
-    cnt = w.sum(axis=-1)
+    cnt = counts
+    if (w != valid).any():  # else the refit is the first fit
+        cnt = w.sum(axis=-1)
+        normal, c = _tls_t(p, w, cnt)
+        r = np.abs(px * normal[..., 0, None] + py * normal[..., 1, None] - c[..., None]) \
+            * px_per_unit
     rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
     return normal, c, (cnt >= 4) & (rms <= 0.5)
 
@@ -205,6 +284,11 @@ def line_corner_covariance(corners_px: np.ndarray) -> np.ndarray:
     return line_corner_covariances(np.asarray(corners_px, dtype=np.float64).reshape(1, 4, 2))[0]
 
 
+#: the flat (8 x 8) index of row 2 i + a, column PREV[i] (edge e1 of corner i) and column i
+_M_E1 = np.array([16 * i + 8 * a + int(_PREV[i]) for i in range(4) for a in range(2)])
+_M_E2 = np.array([16 * i + 8 * a + i for i in range(4) for a in range(2)])
+
+
 def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
     """:func:`line_corner_covariance` of N markers (N, 4, 2) at once: (N, 8, 8)."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
@@ -217,15 +301,15 @@ def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
     # outward normal out = (dy, -dx): G = [[-dx2, dx1], [-dy2, dy1]] / det
     d1, d2 = d[:, _PREV], d
     det = d1[..., 1] * (-d2[..., 0]) - (-d1[..., 0]) * d2[..., 1]  # (N, 4)
-    g0 = np.stack([-d2[..., 0], -d2[..., 1]], axis=-1) / det[..., None]  # G[:, 0]: (N, 4, 2)
-    g1 = np.stack([d1[..., 0], d1[..., 1]], axis=-1) / det[..., None]  # G[:, 1]
-    # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2
-    M = np.zeros((n, 4, 2, 8))
-    corner = np.arange(4)
-    M[:, corner, :, _PREV] = np.swapaxes(g0, 0, 1)
-    M[:, corner, :, 4 + _PREV] = np.swapaxes(g0 * (0.5 * length[:, _PREV])[..., None], 0, 1)
-    M[:, corner, :, corner] += np.swapaxes(g1, 0, 1)
-    M[:, corner, :, 4 + corner] += np.swapaxes(g1 * (-0.5 * length)[..., None], 0, 1)
+    g0 = -d2 / det[..., None]  # G[:, 0]: (N, 4, 2)
+    g1 = d1 / det[..., None]  # G[:, 1]
+    # u1 = delta_e1 + alpha_e1 * L_e1 / 2 (edge e1 ends here); u2 = delta_e2 - alpha_e2 L/2;
+    # M (N, 8, 8) flat: row 2 i + a, columns e1, 4 + e1 (from g0) and i, 4 + i (from g1)
+    M = np.zeros((n, 64))
+    M[:, _M_E1] = g0.reshape(n, 8)
+    M[:, _M_E1 + 4] = (g0 * (0.5 * length[:, _PREV])[..., None]).reshape(n, 8)
+    M[:, _M_E2] += g1.reshape(n, 8)  # (+=: 0 + x, as -0.0 becomes 0.0)
+    M[:, _M_E2 + 4] += (g1 * (-0.5 * length)[..., None]).reshape(n, 8)
     Mf = M.reshape(n, 8, 8)
     var = np.concatenate([np.full((n, 4), 1.0 / PROFILES), 1.0 / (length**2 * _SXX_T)], axis=1)
     cov = (Mf * var[:, None, :]) @ np.swapaxes(Mf, 1, 2)
