@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.encoders import codec
 from drivers.encoders.codec import (
     DBC_PATH,
     ENCODER_STATUS_ID,
@@ -177,3 +178,81 @@ def test_fast_path_matches_codec(t: EncoderTicks, stamp_s: float) -> None:
     assert (sample.left, sample.right, sample.device_time_ms, sample.status, sample.counter) == (
         t.left_ticks, t.right_ticks, t.board_time_ms, t.status, t.counter)
     assert sample.frame_ns == round(stamp_s * 1e6) * 1000
+
+
+# the unpacker compiled from the DBC against cantools (the reference it replaces per frame)
+def _cantools(frame_id: int, data: bytes, names: tuple[str, ...]) -> tuple[int, ...]:
+    sig = board_database().get_message_by_frame_id(frame_id).decode(
+        data, decode_choices=False, scaling=False)
+    return tuple(sig[n] for n in names)
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(min_size=8, max_size=8))
+def test_compiled_unpacker_equals_cantools(data: bytes) -> None:
+    for frame_id, names in ((ENCODER_TICKS_ID, codec._TICKS_SIGNALS),
+                            (ENCODER_STATUS_ID, codec._STATUS_SIGNALS)):
+        message = board_database().get_message_by_frame_id(frame_id)
+        unpack = codec.compile_unpacker(message, names)
+        assert unpack is not None
+        assert unpack(data) == unpack(bytearray(data)) == _cantools(frame_id, data, names)
+        assert codec._unpacker(frame_id)(data) == _cantools(frame_id, data, names)
+
+
+_OTHER_DBC = """VERSION ""
+BS_:
+BU_: A
+BO_ 1 MIXED: 8 A
+ SG_ S3 : 0|3@1- (1,0) [0|0] "" A
+ SG_ S12 : 3|12@1- (1,0) [0|0] "" A
+ SG_ U1 : 15|1@1+ (1,0) [0|0] "" A
+ SG_ S48 : 16|48@1- (1,0) [0|0] "" A
+BO_ 4 WHOLE: 8 A
+ SG_ S64 : 0|64@1- (1,0) [0|0] "" A
+BO_ 2 BIG: 8 A
+ SG_ B : 7|16@0+ (1,0) [0|0] "" A
+BO_ 3 MUX: 8 A
+ SG_ M M : 0|8@1+ (1,0) [0|0] "" A
+ SG_ X m1 : 8|8@1+ (1,0) [0|0] "" A
+"""
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=8, max_size=8))
+def test_compiled_unpacker_signed_and_odd_widths_equal_cantools(data: bytes) -> None:
+    import cantools
+
+    db = cantools.database.load_string(_OTHER_DBC, "dbc")
+    for name, names in (("MIXED", ("S48", "S3", "U1", "S12")), ("WHOLE", ("S64",))):
+        msg = db.get_message_by_name(name)
+        unpack = codec.compile_unpacker(msg, names)
+        assert unpack is not None
+        sig = msg.decode(data, decode_choices=False, scaling=False)
+        assert unpack(data) == tuple(sig[n] for n in names)
+
+
+def test_compile_unpacker_refuses_what_it_does_not_cover() -> None:
+    import cantools
+
+    db = cantools.database.load_string(_OTHER_DBC, "dbc")
+    assert codec.compile_unpacker(db.get_message_by_name("BIG"), ("B",)) is None
+    assert codec.compile_unpacker(db.get_message_by_name("MUX"), ("M",)) is None
+    assert codec.compile_unpacker(db.get_message_by_name("MIXED"), ("NOPE",)) is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(min_size=8, max_size=8))
+def test_cantools_fallback_equals_the_compiled_path(data: bytes) -> None:
+    fast = codec._unpacker(ENCODER_TICKS_ID)
+    codec._unpacker.cache_clear()
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(codec, "compile_unpacker", lambda message, names: None)
+            slow = codec._unpacker(ENCODER_TICKS_ID)
+            assert slow is not fast
+            assert slow(data) == fast(data)
+            slow_status = codec._unpacker(ENCODER_STATUS_ID)
+            assert slow_status(data) == _cantools(ENCODER_STATUS_ID, data,
+                                                  codec._STATUS_SIGNALS)
+    finally:
+        codec._unpacker.cache_clear()
