@@ -13,7 +13,10 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+from hil_base.frozen import fast_init
 
+
+@fast_init
 @dataclass(frozen=True, slots=True)
 class FramedPacket:
     """One frame, start and terminator included, stamped at its last byte's arrival."""

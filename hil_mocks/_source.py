@@ -19,6 +19,7 @@ from typing import Any, Generic, TypeVar, cast
 
 import can
 
+from hil_base.frozen import fast_init
 from hil_mocks.errors import ReplaySourceError
 from logs import LogRecord, MessageStream, read_messages
 from logs.errors import LogError
@@ -29,12 +30,14 @@ CAN_TOPICS = ("/can/rx", "/can/tx")
 T = TypeVar("T")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class TimedFrame:
     log_time_ns: int
     message: can.Message
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class TimedChunk:
     log_time_ns: int

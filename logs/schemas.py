@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from hil_base.frozen import fast_init
 from logs.errors import SchemaError
 from logs.pbcodec import DataclassCodec
 
@@ -30,6 +31,7 @@ def _check_len(name: str, values: tuple[Any, ...], n: int) -> None:
         raise SchemaError(f"{name} needs {n} values, got {len(values)}")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class CanFrame:
     """One raw CAN (or CAN FD) frame as it crossed the bus, either direction.
@@ -60,6 +62,7 @@ class CanFrame:
             raise SchemaError(f"dlc {self.dlc} / {len(self.data)} data bytes outside 0..64")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SerialChunk:
     """Bytes read from or written to a serial port in one call (no framing applied)."""
@@ -76,6 +79,7 @@ def _zeros(n: int) -> Any:
     return field(default_factory=lambda: (0.0,) * n)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class WheelOdometry:
     """Wheel encoders decoded: ticks, speeds, body twist and the pose increment since the last
@@ -108,6 +112,7 @@ class WheelOdometry:
         _check_len("WheelOdometry.covariance", self.covariance, 9)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class UltrasoundRange:
     """One rangefinder reading. ``status`` 0 = valid; other codes are the driver's."""
@@ -117,6 +122,7 @@ class UltrasoundRange:
     status: int = 0
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PtzState:
     """Pan-tilt head position in radians and the zoom ratio (1.0 = widest)."""
@@ -127,6 +133,7 @@ class PtzState:
     zoom: float = 1.0
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class LandmarkObservation:
     """One landmark seen from the robot: range, bearing (robot frame, CCW positive) and the 2x2
@@ -145,6 +152,7 @@ class LandmarkObservation:
         _check_len("LandmarkObservation.covariance", self.covariance, 4)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class LandmarkObservations:
     """All landmarks extracted from one scan / frame."""
@@ -153,6 +161,7 @@ class LandmarkObservations:
     observations: tuple[LandmarkObservation, ...] = ()
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class AssociationPair:
     """Observation ``observation_index`` (into the scan) matched to map landmark ``landmark_id``."""
@@ -161,6 +170,7 @@ class AssociationPair:
     landmark_id: int
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SlamAssociations:
     """The data association of one scan: matched pairs, observation indices added as new
@@ -179,6 +189,7 @@ class SlamAssociations:
     fallback: str = ""
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PoseCovariance:
     """The 3x3 covariance of a planar pose (x_m, y_m, theta_rad), row-major (sibling of
@@ -192,6 +203,7 @@ class PoseCovariance:
         _check_len("PoseCovariance.covariance", self.covariance, 9)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SlamNis:
     """The innovation consistency of one scan's update, which needs no ground truth: the joint

@@ -52,6 +52,7 @@ import cantools
 from drivers.encoders.samples import WheelKind, WheelSample
 from drivers.errors import ChecksumError, DecodeError
 from drivers.transport import can_timestamp_ns
+from hil_base.frozen import fast_init
 
 DBC_PATH = Path(__file__).with_name("encoder_board.dbc")
 ENCODER_TICKS_ID = 0x101
@@ -168,6 +169,7 @@ def _check_range(name: str, value: int, lo: int, hi: int) -> None:
         raise ValueError(f"{name}={value!r} outside [{lo}, {hi}]")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class EncoderTicks:
     """ENCODER_TICKS: cumulative tick counters, board time, status and rolling counter."""
@@ -228,6 +230,7 @@ class EncoderTicks:
         return cls(left, right, time_ms, status, counter)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class EncoderStatus:
     """ENCODER_STATUS: battery, temperature, CAN error counters, uptime."""

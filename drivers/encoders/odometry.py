@@ -52,6 +52,7 @@ from typing import Any
 from drivers.encoders.samples import WheelKind, WheelSample
 from drivers.errors import ConfigError
 from hil_base.checks import Integer, Nested, Real, check_fields, rule
+from hil_base.frozen import fast_init
 
 _SERIES_BELOW_RAD = 1e-3  # below this |dtheta| the Taylor series is exact to double precision
 #: Heading diffusion (rad^2/s) assumed while a bridged outage hides the path; measured on the
@@ -275,6 +276,7 @@ class DiffDriveGeometry:
         )
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class OdometryEvent:
     """One odometry step between the previous accepted sample and this one.

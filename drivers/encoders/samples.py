@@ -17,12 +17,15 @@ from typing import TYPE_CHECKING, Literal, Protocol
 
 import can
 
+from hil_base.frozen import fast_init
+
 if TYPE_CHECKING:
     from drivers.encoders.codec import EncoderStatus
 
 WheelKind = Literal["ticks", "speed"]
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class WheelSample:
     """One decoded wheel frame.

@@ -114,6 +114,7 @@ from drivers.ptz.visca import (
 from drivers.ptz.visca_session import ViscaIpSession, ViscaSerialSession, ViscaSessionConfig
 from hil_base.checks import Flag, Integer, Real, Text, check_fields, rule
 from hil_base.clock import Clock
+from hil_base.frozen import fast_init
 
 LOG = logging.getLogger(__name__)
 
@@ -207,6 +208,7 @@ class PtzDriverConfig:
 
 
 # ------------------------------------------------------------------------------- events
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PtzPosition:
     """One polled position: SI units and the head's own; ``stamp_ns`` = the estimated time the

@@ -33,11 +33,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from drivers.ptz.errors import PointingUnavailableError
+from hil_base.frozen import fast_init
 
 MS = 1_000_000
 PointingKind = Literal["exact", "interpolated", "extrapolated"]
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PtzSample:
     stamp_ns: int

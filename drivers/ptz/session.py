@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
+from hil_base.frozen import fast_init
+
 
 class FailureReason(StrEnum):
     TIMEOUT = "timeout"  #: no reply / completion in time (after any retransmissions)
@@ -37,6 +39,7 @@ class FailureReason(StrEnum):
     SUPERSEDED = "superseded"  #: not sent (or not retried) because a stop came after it
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Submitted:
     """What ``submit`` returns: the ticket and the bytes to write now (b"" while queued)."""
@@ -46,6 +49,7 @@ class Submitted:
     awaits_reply: bool = True  #: False for fire-and-forget commands (Pelco-D has no ACK)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Send:
     """Write ``data`` to the device now (``why``: release, retry, retransmit, resync)."""
@@ -55,6 +59,7 @@ class Send:
     why: str
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Acknowledged:
     ticket: int
@@ -62,6 +67,7 @@ class Acknowledged:
     socket: int
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Completed:
     """The command finished. ``confirmed`` False: the camera said it had executed it without
@@ -72,6 +78,7 @@ class Completed:
     confirmed: bool = True
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Answered:
     """An inquiry / query answered; ``answer`` is the decoded answer of its codec."""
@@ -81,6 +88,7 @@ class Answered:
     answer: Any
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Failed:
     ticket: int

@@ -52,6 +52,7 @@ from typing import ClassVar, Literal, Self
 
 from drivers.framing import Cut, StreamFramer
 from drivers.ptz.errors import FrameError, UnknownMessageError
+from hil_base.frozen import fast_init
 
 TERMINATOR = 0xFF
 BROADCAST = 8  #: address 8 = header 88
@@ -287,6 +288,7 @@ class Preset(_Command):
         return bytes((0x01, 0x04, 0x3F, _PRESET_CODE[self.action], self.number))
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PanTiltPosition:
     """Answer to the pan-tilt position inquiry (signed protocol units)."""
@@ -301,6 +303,7 @@ class PanTiltPosition:
         )
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ZoomPosition:
     """Answer to the zoom position inquiry (unsigned protocol units)."""
@@ -321,6 +324,7 @@ class RawAnswer:
         return self.data
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PanTiltPositionInquiry(_Command):
     address: int = 1
@@ -342,6 +346,7 @@ class PanTiltPositionInquiry(_Command):
         return PanTiltPosition(pan, tilt, n)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ZoomPositionInquiry(_Command):
     address: int = 1
@@ -543,16 +548,19 @@ class _SocketReply:
         return _reply(self.sender, bytes((self.kind | self.socket,)))
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ViscaAck(_SocketReply):
     kind: ClassVar[int] = 0x40
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ViscaCompletion(_SocketReply):
     kind: ClassVar[int] = 0x50
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ViscaInquiryAnswer:
     payload: bytes

@@ -65,6 +65,7 @@ from hil.pipeline.frames import (  # noqa: F401 (re-exported: the constants' old
     FramePerception,
     stamp,
 )
+from hil_base.frozen import fast_init
 from hil_mocks.camera_replay import McapFrameSource
 from hil_mocks.sim.ptz_replay import PtzReplayPort
 from hil_mocks.timebase import ManualTimebase
@@ -90,6 +91,7 @@ class PipelineError(ValueError):
     """A field log the stages cannot start on (no input topic, bad settings)."""
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Decoded:
     """One decoded message: write it with ``Recorder.write(topic, message, log_time_ns=...,
@@ -105,6 +107,7 @@ class Decoded:
     pixels: tuple[np.ndarray, ...] | None = None
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Encoded:
     """A record of the input log as it was recorded (its schema and serialized bytes), for a
@@ -573,7 +576,9 @@ class FieldReplay:
                     self._emit("/diagnostics", self._diagnostics_message(t), t)
                     next_diag += DIAGNOSTICS_PERIOD_NS
                 watermark = min(t, self._pending[0].frame.host_ns) if self._pending else t
-                yield from self._release(watermark)
+                out = self._out  # _release(watermark), inline (once per step of the loop)
+                while out and out[0][0] < watermark:
+                    yield heapq.heappop(out)[2]
             self._frames_ready(t, final=True)
             self.duration_s = (t - start_ns) / NS
             self._close(stream)
