@@ -133,6 +133,14 @@ class McapReplayBus(can.BusABC):
     # ---------------------------------------------------------------------------- recv
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As :meth:`can.BusABC.recv`, but the timeout is measured on the injected timebase."""
+        if timeout == 0.0:  # a poll (the replay's every call): one look, as _recv_loop(0.0)
+            msg, already_filtered = self._recv_internal(0.0)
+            if msg is not None and (already_filtered or self._matches_filters(msg)):
+                return msg
+            return None
+        return self._recv_loop(timeout)
+
+    def _recv_loop(self, timeout: float | None) -> can.Message | None:
         tb = self.timebase
         start_ns = tb.now_ns()
         time_left = timeout

@@ -45,8 +45,9 @@ class ManualTimebase:
         self.slept_s = 0.0  #: total seconds "slept", for tests
 
     def now_ns(self) -> int:
-        with self._lock:
-            return self._now_ns
+        # one read of one attribute, which every writer replaces whole under the lock: no lock
+        # needed to read it (the replay asks about 90 000 times a run)
+        return self._now_ns
 
     def sleep(self, seconds: float) -> None:
         if seconds <= 0:

@@ -44,6 +44,8 @@ from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
+from hil_base.frozen import fast_init
+
 POSE_TOPIC = "/groundtruth/pose"
 LANDMARKS_TOPIC = "/groundtruth/landmarks"
 LANDMARK_POINTS_TOPIC = "/groundtruth/landmark_points"
@@ -182,7 +184,8 @@ def detections_view(msg: Any) -> dict[str, float]:
     return {k: float(v) for k, v in _meta(msg.metadata).items()}
 
 
-@dataclass(frozen=True)
+@fast_init
+@dataclass(frozen=True, slots=True)
 class DrawnMarker:
     landmark_id: int
     marker_id: int
@@ -192,7 +195,8 @@ class DrawnMarker:
     occluded: bool
 
 
-@dataclass(frozen=True)
+@fast_init
+@dataclass(frozen=True, slots=True)
 class DrawnPost:
     landmark_id: int
     bbox_px: tuple[float, float, float, float]
@@ -202,14 +206,18 @@ class DrawnPost:
 def parse_detections(msg: Any) -> tuple[list[DrawnMarker], list[DrawnPost]]:
     """What :func:`detections_message` wrote (annotations without its metadata skipped)."""
     markers, posts = [], []
-    for a in msg.points:
-        m = _meta(a.metadata)
-        if m.get("kind") == "marker":
+    for a in msg.points:  # (once per frame and drawn object: list comprehensions, one lookup)
+        m = {p.key: p.value for p in a.metadata}
+        kind = m.get("kind")
+        if kind == "marker":
             markers.append(DrawnMarker(int(m["landmark_id"]), int(m["marker_id"]),
-                                       m["dictionary"], tuple((p.x, p.y) for p in a.points),
+                                       m["dictionary"], tuple([(p.x, p.y) for p in a.points]),
                                        m.get("inside") == "1", m.get("occluded") == "1"))
-        elif m.get("kind") == "post" and len(a.points) == 4:
-            xs, ys = [p.x for p in a.points], [p.y for p in a.points]
-            posts.append(DrawnPost(int(m["landmark_id"]), (min(xs), min(ys), max(xs), max(ys)),
-                                   m.get("occluded") == "1"))
+        elif kind == "post":
+            points = a.points
+            if len(points) == 4:
+                xs, ys = [p.x for p in points], [p.y for p in points]
+                posts.append(DrawnPost(int(m["landmark_id"]),
+                                       (min(xs), min(ys), max(xs), max(ys)),
+                                       m.get("occluded") == "1"))
     return markers, posts

@@ -89,6 +89,28 @@ def test_filters_and_end_policy_raise(can_log: Path) -> None:
             bus.recv(0.0)
 
 
+@pytest.mark.parametrize("filters", [None, [{"can_id": 0x102, "can_mask": 0x7FF}]])
+def test_a_poll_is_the_general_recv_with_no_time_left(can_log: Path, filters: object) -> None:
+    """recv(0.0) (one look: the replay's every call) gives, step by step of a manual clock,
+    what the general loop (``_recv_loop``) gives with timeout 0."""
+    got: dict[str, list[object]] = {}
+    for way in ("poll", "loop"):
+        tb = ManualTimebase(start_ns=0)
+        seq: list[object] = []
+        with can.Bus(interface="mcap", channel=str(can_log), rate=1.0, timebase=tb,
+                     can_filters=filters) as bus:
+            recv = bus.recv if way == "poll" else bus._recv_loop
+            for step in range(25):  # 0 .. 1.2 s in 50 ms steps, three polls a step
+                tb.set_ns(step * 50_000_000)
+                for _ in range(3):
+                    m = recv(0.0)
+                    seq.append(None if m is None else _key(m))
+        got[way] = seq
+        assert tb.now_ns() == 24 * 50_000_000 and tb.slept_s == 0
+    assert got["poll"] == got["loop"]
+    assert len([k for k in got["poll"] if k is not None]) == (5 if filters else 10)
+
+
 def test_strict_tx_check(can_log: Path) -> None:
     with can.Bus(interface="mcap", channel=str(can_log)) as bus:
         bus.send(can.Message(arbitration_id=0x102, is_extended_id=False, is_remote_frame=True,
