@@ -68,7 +68,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 from drivers.errors import ConfigError, LifecycleError, TransportError
@@ -333,7 +333,14 @@ class PtzHealth:
         return self.bytes_received
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """``dataclasses.asdict``, without its recursion (every field is a number or a flag,
+        but ``failures_by_reason``: copied): the replay asks once a second."""
+        out = {name: getattr(self, name) for name in _HEALTH_FIELDS}
+        out["failures_by_reason"] = dict(self.failures_by_reason)
+        return out
+
+
+_HEALTH_FIELDS = tuple(f.name for f in fields(PtzHealth))
 
 
 @dataclass(slots=True)

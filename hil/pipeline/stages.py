@@ -717,9 +717,10 @@ class FieldReplay:
         """The true landmarks (id -> x, y) the log's ``/groundtruth/landmarks`` gave so far."""
         return {k: (v.x_m, v.y_m) for k, v in self._fp.truth_landmarks.items()}
 
-    def fault_counts(self) -> dict[str, int]:
-        """One number per kind of fault (what the command's summary prints)."""
-        f = self.faults or self._fault_report()
+    def fault_counts(self, report: dict[str, dict[str, Any]] | None = None) -> dict[str, int]:
+        """One number per kind of fault (what the command's summary prints), from ``report``
+        (a :meth:`_fault_report` of this instant) if given."""
+        f = report if report is not None else (self.faults or self._fault_report())
         odo, ptz = f.get("odometry", {}), f.get("ptz", {})
         per, cam = f.get("perception", {}), f.get("camera", {})
         return {
@@ -739,7 +740,7 @@ class FieldReplay:
         from foxglove_schemas_protobuf.Log_pb2 import Log
 
         report = self._fault_report()
-        counts = self.fault_counts()
+        counts = self.fault_counts(report)
         bad = sum(v for k, v in counts.items())
         msg = Log(level=Log.Level.WARNING if bad else Log.Level.INFO,
                   message=json.dumps({"stages": report, "faults": counts}, sort_keys=True),

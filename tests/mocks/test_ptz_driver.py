@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.ptz.driver import PtzDriver, PtzDriverConfig, PtzPosition
 from drivers.ptz.udp import open_udp
@@ -595,3 +597,25 @@ def test_replay_port_gates_answers_on_the_questions(tmp_path: Path) -> None:
     assert paced.read(10) == b""  # asked, but its answer is 10 ms away (timeout 0)
     paced.timeout = 0.05
     assert paced.read(10) == b"A1"  # waited on the time base
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.data())
+def test_health_as_dict_is_dataclasses_asdict(data: st.DataObject) -> None:
+    import dataclasses
+
+    from drivers.ptz.driver import PtzHealth
+
+    values: dict[str, object] = {}
+    for f in dataclasses.fields(PtzHealth):
+        if f.name == "failures_by_reason":
+            values[f.name] = data.draw(st.dictionaries(st.text(max_size=5),
+                                                       st.integers(0, 99), max_size=3))
+        elif f.type in ("bool", bool):
+            values[f.name] = data.draw(st.booleans())
+        else:
+            values[f.name] = data.draw(st.integers(0, 2**40))
+    h = PtzHealth(**values)  # type: ignore[arg-type]
+    d = h.as_dict()
+    assert d == dataclasses.asdict(h) and list(d) == list(dataclasses.asdict(h))
+    assert d["failures_by_reason"] is not h.failures_by_reason  # a copy, as asdict's
