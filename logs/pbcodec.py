@@ -123,6 +123,36 @@ def _nested_types(classes: Iterable[type]) -> list[type]:
     return list(seen)
 
 
+def _kwargs_function(cls: type, plans: list[_FieldPlan],
+                     subs: dict[type, Callable[[Any], dict[str, Any]]]
+                     ) -> Callable[[Any], dict[str, Any]]:
+    """``obj -> keyword arguments of cls's message class`` (nested messages as dictionaries,
+    which protobuf builds in place), written out for ``cls``'s fields once: one dictionary
+    display with the fields, then the optionals that are set. Field names are identifiers
+    (dataclass fields), the only text put in the code; nested types resolve through ``subs``
+    when called (their functions are made first)."""
+    env: dict[str, Any] = {"_subs": subs}
+    items, lines = [], []
+    for i, p in enumerate(plans):
+        if p.kind in ("scalar", "repeated"):
+            items.append(f"{p.name!r}: obj.{p.name}")
+        elif p.kind == "optional":
+            lines += [f"v = obj.{p.name}", "if v is not None:", f"    kw[{p.name!r}] = v"]
+        else:
+            env[f"_base{i}"] = p.base
+            lines.append(f"sub = _subs[_base{i}]")
+            if p.kind == "message":
+                lines.append(f"kw[{p.name!r}] = sub(obj.{p.name})")
+            else:
+                lines.append(f"kw[{p.name!r}] = [sub(v) for v in obj.{p.name}]")
+    body = [f"kw = {{{', '.join(items)}}}", *lines, "return kw"]
+    src = "def to_kwargs(obj):\n" + "".join(f"    {line}\n" for line in body)
+    exec(src, env)
+    fn: Callable[[Any], dict[str, Any]] = env["to_kwargs"]
+    fn.__qualname__ = f"{cls.__name__}.to_kwargs"
+    return fn
+
+
 class DataclassCodec:
     """Protobuf schema and converters for a family of frozen dataclasses in one proto package."""
 
@@ -150,6 +180,12 @@ class DataclassCodec:
         #: the schema data of every type: a serialized FileDescriptorSet (as mcap-protobuf writes)
         self.file_descriptor_set: bytes = fds.SerializeToString()
         self._to_pb: dict[type, Callable[[Any], Message]] = {}
+        #: the message-by-message conversion of every type (what the one from keyword
+        #: dictionaries must equal, byte for byte: tests; and what reports its errors)
+        self._to_pb_general: dict[type, Callable[[Any], Message]] = {}
+        #: an instance as the keyword arguments of its message class (nested messages as
+        #: dictionaries, which protobuf builds in place: no message made and copied per level)
+        self._to_kwargs: dict[type, Callable[[Any], dict[str, Any]]] = {}
         self._from_pb: dict[type, Callable[[Any], Any]] = {}
         #: the field-by-field conversion of every type (what the flat one must equal: tests)
         self._from_pb_general: dict[type, Callable[[Any], Any]] = {}
@@ -212,6 +248,15 @@ class DataclassCodec:
             except (TypeError, ValueError) as exc:
                 raise SchemaError(f"{cls.__name__}: {exc}") from exc
 
+        to_kwargs = _kwargs_function(cls, plans, self._to_kwargs)
+
+        def kwargs_to_pb(obj: Any) -> Message:
+            try:
+                return pb_cls(**to_kwargs(obj))  # type: ignore[misc]
+            except (TypeError, ValueError, AttributeError):
+                # the field-by-field conversion raises what it always raised
+                return (flat_to_pb if flat else to_pb)(obj)
+
         def to_pb(obj: Any) -> Message:
             kwargs: dict[str, Any] = {}
             for p in plans:
@@ -260,6 +305,8 @@ class DataclassCodec:
             assert take is not None
             return cls(*take(msg))
 
-        self._to_pb[cls] = flat_to_pb if flat else to_pb
+        self._to_kwargs[cls] = to_kwargs
+        self._to_pb[cls] = kwargs_to_pb
+        self._to_pb_general[cls] = flat_to_pb if flat else to_pb
         self._from_pb[cls] = flat_from_pb if scalars else from_pb
         self._from_pb_general[cls] = from_pb

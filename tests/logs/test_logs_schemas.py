@@ -139,6 +139,35 @@ def test_decode_fast_path_equals_the_field_by_field_one(cls: type, data: st.Data
         [type(getattr(general, f.name)) for f in dataclasses.fields(cls)]
 
 
+@pytest.mark.parametrize("cls", s.SCHEMA_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_encode_from_keywords_equals_the_message_by_message_one(cls: type,
+                                                                data: st.DataObject) -> None:
+    """Encoding through the keyword dictionaries (nested messages built in place) gives the
+    bytes of the conversion message by message."""
+    obj = data.draw(STRATEGIES[cls])
+    assert s.encode(obj) == s.CODEC._to_pb_general[cls](obj).SerializeToString()
+    assert s.CODEC._to_pb[cls].__name__ == "kwargs_to_pb"
+
+
+@pytest.mark.parametrize("bad", [
+    s.PtzState(2**70),
+    s.PtzState(1, "left"),  # type: ignore[arg-type]
+    s.LandmarkObservations(2**70),
+    s.LandmarkObservations(1, (s.LandmarkObservation(1.0, 2.0, true_id=2**70),)),
+    s.SlamAssociations(1, pairs=(s.AssociationPair(2**64, 1),)),
+    s.SlamNis(1, nis="high"),  # type: ignore[arg-type]
+], ids=lambda m: type(m).__name__)
+def test_encode_errors_are_the_message_by_message_ones(bad: object) -> None:
+    """A value protobuf refuses: the same SchemaError (type, which message, why) either way."""
+    with pytest.raises(SchemaError) as fast:
+        s.encode(bad)
+    with pytest.raises(SchemaError) as general:
+        s.CODEC._to_pb_general[type(bad)](bad)
+    assert str(fast.value) == str(general.value) != ""
+
+
 def test_decode_fast_path_is_taken_for_the_flat_types() -> None:
     assert s.CODEC._from_pb[s.CanFrame].__name__ == "flat_from_pb"
     assert s.CODEC._from_pb[s.SerialChunk].__name__ == "flat_from_pb"
