@@ -68,7 +68,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 from drivers.errors import ConfigError, LifecycleError, TransportError
@@ -114,6 +114,7 @@ from drivers.ptz.visca import (
 from drivers.ptz.visca_session import ViscaIpSession, ViscaSerialSession, ViscaSessionConfig
 from hil_base.checks import Flag, Integer, Real, Text, check_fields, rule
 from hil_base.clock import Clock
+from hil_base.frozen import fast_init
 
 LOG = logging.getLogger(__name__)
 
@@ -207,6 +208,7 @@ class PtzDriverConfig:
 
 
 # ------------------------------------------------------------------------------- events
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PtzPosition:
     """One polled position: SI units and the head's own; ``stamp_ns`` = the estimated time the
@@ -331,7 +333,14 @@ class PtzHealth:
         return self.bytes_received
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """``dataclasses.asdict``, without its recursion (every field is a number or a flag,
+        but ``failures_by_reason``: copied): the replay asks once a second."""
+        out = {name: getattr(self, name) for name in _HEALTH_FIELDS}
+        out["failures_by_reason"] = dict(self.failures_by_reason)
+        return out
+
+
+_HEALTH_FIELDS = tuple(f.name for f in fields(PtzHealth))
 
 
 @dataclass(slots=True)
