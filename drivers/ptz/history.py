@@ -113,15 +113,19 @@ class PositionHistory:
             return None
 
     def at(self, stamp_ns: int) -> Pointing:
-        samples = self._samples[-self.capacity :]
-        stamps = self._stamps[-self.capacity :]
-        if not samples:
+        """The pointing at ``stamp_ns`` from the last ``capacity`` samples (exact, interpolated
+        between the two around it, or extrapolated from the nearest end within
+        ``max_extrapolation_ns``); :class:`PointingUnavailableError` otherwise."""
+        stamps, samples = self._stamps, self._samples
+        n = len(samples)
+        if not n:
             raise PointingUnavailableError("no PTZ position samples yet")
-        i = bisect.bisect_left(stamps, stamp_ns)
-        if i < len(stamps) and stamps[i] == stamp_ns:
+        lo = max(0, n - self.capacity)  # the window, in place (no copy per call)
+        i = bisect.bisect_left(stamps, stamp_ns, lo)
+        if i < n and stamps[i] == stamp_ns:
             s = samples[i]
             return Pointing(stamp_ns, s.pan_rad, s.tilt_rad, s.zoom_ratio, "exact")
-        if 0 < i < len(stamps):
+        if lo < i < n:
             a, b = samples[i - 1], samples[i]
             gap = b.stamp_ns - a.stamp_ns
             if gap > self.max_gap_ns:
@@ -130,17 +134,16 @@ class PositionHistory:
                     f"(max_gap_ns {self.max_gap_ns / MS:.1f} ms)"
                 )
             return self._line(a, b, stamp_ns, "interpolated")
-        edge = 0 if i == 0 else len(samples) - 1
+        edge = lo if i == lo else n - 1
         distance = abs(stamp_ns - stamps[edge])
         if distance > self.max_extrapolation_ns:
-            side = "before the first" if i == 0 else "after the last"
+            side = "before the first" if i == lo else "after the last"
             raise PointingUnavailableError(
                 f"no PTZ position for {stamp_ns}: {distance / MS:.1f} ms {side} sample "
                 f"(max_extrapolation_ns {self.max_extrapolation_ns / MS:.1f} ms)"
             )
-        neighbour = 1 if i == 0 else len(samples) - 2
-        near = 0 <= neighbour < len(samples)
-        if near and abs(stamps[neighbour] - stamps[edge]) <= self.max_gap_ns:
+        neighbour = lo + 1 if i == lo else n - 2
+        if lo <= neighbour < n and abs(stamps[neighbour] - stamps[edge]) <= self.max_gap_ns:
             a, b = sorted((samples[edge], samples[neighbour]), key=lambda s: s.stamp_ns)
             return self._line(a, b, stamp_ns, "extrapolated")
         s = samples[edge]

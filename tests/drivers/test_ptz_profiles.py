@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import math
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 
 from drivers.errors import ConfigError
 from drivers.ptz.errors import PointingUnavailableError, ProfileError, PtzRangeError
-from drivers.ptz.history import PositionHistory, PtzSample
+from drivers.ptz.history import Pointing, PositionHistory, PtzSample
 from drivers.ptz.profiles import BUILTIN_DIR, available_profiles, load_profile, read_profile
 
 MS = 1_000_000
@@ -188,3 +189,55 @@ def test_history_capacity_bounds_memory() -> None:
     assert len(h) <= 20
     assert h.at(995 * MS + MS // 2).pan_rad == pytest.approx(0.9955)
     assert h.get(800 * MS) is None  # forgotten
+
+
+def _reference_at(h: PositionHistory, stamp_ns: int) -> Pointing:
+    """``PositionHistory.at`` of 27f46b3 (it copied the last ``capacity`` samples per call),
+    the reference of the in-place window."""
+    samples = h._samples[-h.capacity:]
+    stamps = h._stamps[-h.capacity:]
+    if not samples:
+        raise PointingUnavailableError("no PTZ position samples yet")
+    i = bisect.bisect_left(stamps, stamp_ns)
+    if i < len(stamps) and stamps[i] == stamp_ns:
+        s = samples[i]
+        return Pointing(stamp_ns, s.pan_rad, s.tilt_rad, s.zoom_ratio, "exact")
+    if 0 < i < len(stamps):
+        a, b = samples[i - 1], samples[i]
+        if b.stamp_ns - a.stamp_ns > h.max_gap_ns:
+            raise PointingUnavailableError("gap")
+        return PositionHistory._line(a, b, stamp_ns, "interpolated")
+    edge = 0 if i == 0 else len(samples) - 1
+    if abs(stamp_ns - stamps[edge]) > h.max_extrapolation_ns:
+        raise PointingUnavailableError("far")
+    neighbour = 1 if i == 0 else len(samples) - 2
+    if 0 <= neighbour < len(samples) and abs(stamps[neighbour] - stamps[edge]) <= h.max_gap_ns:
+        a, b = sorted((samples[edge], samples[neighbour]), key=lambda s: s.stamp_ns)
+        return PositionHistory._line(a, b, stamp_ns, "extrapolated")
+    s = samples[edge]
+    return Pointing(stamp_ns, s.pan_rad, s.tilt_rad, s.zoom_ratio, "extrapolated")
+
+
+@settings(max_examples=300, deadline=None)
+@given(steps=st.lists(st.integers(1, 300), min_size=0, max_size=40),
+       capacity=st.integers(2, 6), queries=st.lists(st.integers(-400, 9000), max_size=12))
+def test_at_equals_the_copying_reference(steps: list[int], capacity: int,
+                                         queries: list[int]) -> None:
+    """The window read in place gives what the copy of the last ``capacity`` samples gave,
+    the errors included, also after trims (capacity 2..6, up to 40 samples)."""
+    h = PositionHistory(capacity, max_gap_ns=150 * MS, max_extrapolation_ns=60 * MS)
+    t = 0
+    for k, dt in enumerate(steps):
+        t += dt * MS
+        h.add(PtzSample(t, 0.1 * k, -0.05 * k, 1.0 + k))
+    for q in queries:
+        stamp = q * MS
+        try:
+            want: Pointing | str = _reference_at(h, stamp)
+        except PointingUnavailableError:
+            want = "unavailable"
+        try:
+            got: Pointing | str = h.at(stamp)
+        except PointingUnavailableError:
+            got = "unavailable"
+        assert got == want
