@@ -101,6 +101,57 @@ def _pose(x: float, y: float, theta: float) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw(theta))
 
 
+def _set_stamp(ts: Timestamp, t_ns: int) -> None:
+    """:func:`_stamp` written into ``ts`` (a message's present timestamp field)."""
+    ts.seconds, ts.nanos = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+
+
+def _set_pose(pose: Pose, x: float, y: float, theta: float) -> None:
+    """:func:`_pose` written into ``pose`` (a message's present pose field, whose position and
+    orientation are present)."""
+    position, orientation = pose.position, pose.orientation
+    position.x, position.y, position.z = x, y, 0.0
+    orientation.x, orientation.y = 0.0, 0.0
+    orientation.z, orientation.w = math.sin(theta / 2), math.cos(theta / 2)
+
+
+def _pose_in_frame() -> PoseInFrame:
+    """A ``PoseInFrame`` in :data:`MAP_FRAME` with every field :func:`_pose_in_frame_at` sets
+    present (refilled at each scan: the bytes of one built afresh, a fraction of the cost)."""
+    return PoseInFrame(timestamp=Timestamp(), frame_id=MAP_FRAME,
+                       pose=Pose(position=Vector3(), orientation=Quaternion()))
+
+
+def _pose_in_frame_at(msg: PoseInFrame, t_ns: int, x: float, y: float,
+                      theta: float) -> PoseInFrame:
+    """``msg`` (from :func:`_pose_in_frame`) holding ``PoseInFrame(timestamp=_stamp(t_ns),
+    frame_id=MAP_FRAME, pose=_pose(x, y, theta))``."""
+    _set_stamp(msg.timestamp, t_ns)
+    _set_pose(msg.pose, x, y, theta)
+    return msg
+
+
+def _map_transform() -> FrameTransforms:
+    """The ``/tf`` message (map -> base_link) with every field :func:`_map_transform_at` sets
+    present."""
+    tf = FrameTransform(timestamp=Timestamp(), parent_frame_id=MAP_FRAME,
+                        child_frame_id="base_link", translation=Vector3(), rotation=Quaternion())
+    return FrameTransforms(transforms=[tf])
+
+
+def _map_transform_at(msg: FrameTransforms, t_ns: int, x: float, y: float,
+                      theta: float) -> FrameTransforms:
+    """``msg`` (from :func:`_map_transform`) holding the transform of ``/tf`` at ``t_ns``:
+    translation (x, y, 0), rotation :func:`_yaw` (theta)."""
+    tf = msg.transforms[0]
+    _set_stamp(tf.timestamp, t_ns)
+    translation, rotation = tf.translation, tf.rotation
+    translation.x, translation.y, translation.z = x, y, 0.0
+    rotation.x, rotation.y = 0.0, 0.0
+    rotation.z, rotation.w = math.sin(theta / 2), math.cos(theta / 2)
+    return msg
+
+
 def ellipse_sphere(
     xy: np.ndarray, cov: np.ndarray, color: Color, n_sigma: float = 2.0
 ) -> SpherePrimitive:
@@ -221,22 +272,30 @@ class SlamRunWriter:
     _map_msg: SceneUpdate | None = None
     _path_msg: PosesInFrame | None = None
     _path_n: int = 0
+    #: the NIS of each entry of ``_window`` (the same order: their sum, without a list)
+    _window_nis: deque[float] = field(default_factory=deque)
+    #: the per-scan pose and transform messages, refilled at each scan (same bytes)
+    _pose_msg: PoseInFrame = field(default_factory=_pose_in_frame)
+    _true_pose_msg: PoseInFrame = field(default_factory=_pose_in_frame)
+    _tf_msg: FrameTransforms = field(default_factory=_map_transform)
 
     def write_nis(self, t_ns: int, stats: UpdateInnovation | None,
                   landmark_ids: list[int]) -> None:
         """``/slam/nis`` of one scan: ``stats`` of its update (None when nothing was paired)
         and the landmark of each pairing, in the update's order."""
-        win = self._window
+        win, win_nis = self._window, self._window_nis
         if stats is not None:
             win.append((t_ns, stats.nis, stats.dof))
+            win_nis.append(stats.nis)
             self._window_dof += stats.dof
         horizon = t_ns - round(NIS_WINDOW_S * 1e9)
         while win and win[0][0] <= horizon:
             self._window_dof -= win.popleft()[2]
+            win_nis.popleft()
         dof = self._window_dof  # an exact integer sum, kept as the window moves
         per_dof = wlo = whi = None
         if dof:
-            per_dof = sum([v for _, v, _ in win]) / dof
+            per_dof = sum(win_nis) / dof  # the window's values in order, as a list's sum
             lo, hi = nis_bounds(dof, gate=self.nis_gate)
             wlo, whi = float(lo), float(hi)
         if stats is None:
@@ -248,7 +307,7 @@ class SlamRunWriter:
             msg = SlamNis(
                 stamp_ns=t_ns, nis=stats.nis, dof=stats.dof,
                 lower=_opt(float(lo) * stats.dof), upper=_opt(float(hi) * stats.dof),
-                pair_nis=tuple(float(v) for v in stats.pair_nis()),
+                pair_nis=tuple(np.asarray(stats.pair_nis(), dtype=float).tolist()),
                 pair_landmark_ids=tuple(int(j) for j in landmark_ids),
                 window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof, window_lower=wlo,
                 window_upper=whi, gated=self.nis_gate is not None, jacobians=self.jacobians,
@@ -287,22 +346,21 @@ class SlamRunWriter:
         final: bool = False,
     ) -> None:
         rec = self.recorder
-        x, y, th = (float(v) for v in est_pose)
-        rec.write("/slam/pose", PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
-                                            pose=_pose(x, y, th)), log_time_ns=t_ns)
+        # plain floats (tolist: the values float() gives); the messages are refilled in place
+        x, y, th = np.asarray(est_pose, dtype=float).tolist()
+        rec.write("/slam/pose", _pose_in_frame_at(self._pose_msg, t_ns, x, y, th),
+                  log_time_ns=t_ns)
         rec.write("/slam/pose_covariance",
                   PoseCovariance(stamp_ns=t_ns, frame_id=MAP_FRAME,
-                                 covariance=tuple(float(v) for v in pose_cov.ravel())),
+                                 covariance=tuple(
+                                     np.asarray(pose_cov, dtype=float).ravel().tolist())),
                   log_time_ns=t_ns)
         if true_pose is not None:
+            tx, ty, tth = np.asarray(true_pose, dtype=float).tolist()
             rec.write("/groundtruth/pose",
-                      PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
-                                  pose=_pose(*(float(v) for v in true_pose))),
+                      _pose_in_frame_at(self._true_pose_msg, t_ns, tx, ty, tth),
                       log_time_ns=t_ns)
-        tf = FrameTransform(timestamp=_stamp(t_ns), parent_frame_id=MAP_FRAME,
-                            child_frame_id="base_link", translation=Vector3(x=x, y=y, z=0.0),
-                            rotation=_yaw(th))
-        rec.write("/tf", FrameTransforms(transforms=[tf]), log_time_ns=t_ns)
+        rec.write("/tf", _map_transform_at(self._tf_msg, t_ns, x, y, th), log_time_ns=t_ns)
         if not self.path_xy or self.path_min_step_m <= 0.0 or math.hypot(
                 x - self.path_xy[-1][0], y - self.path_xy[-1][1]) >= self.path_min_step_m:
             self.path_xy.append((x, y))
@@ -371,13 +429,15 @@ class SlamRunWriter:
                             fallbacks: Sequence[object]) -> None:
         rec = self.recorder
         covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
+        # plain floats of the rows (tolist: the values float() gives each element)
+        zs = np.asarray(z, dtype=float)[:, :2].tolist()
+        cs = np.asarray(covs[: len(zs)], dtype=float).reshape(len(zs), 4).tolist()
         observations = tuple(
             LandmarkObservation(
-                range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
-                covariance=tuple(float(v) for v in covs[i].ravel()),
+                range_m=r, bearing_rad=b, covariance=tuple(c),
                 true_id=None if true_ids is None else int(true_ids[i]),
             )
-            for i in range(len(z))
+            for i, ((r, b), c) in enumerate(zip(zs, cs))
         )
         rec.write("/perception/landmarks",
                   LandmarkObservations(stamp_ns=t_ns, observations=observations),

@@ -191,3 +191,76 @@ def test_detections_filled_in_place_are_the_message_built_apart(
     ids = [t for *_, t in rows] if with_ids else None
     got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
     assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
+
+
+_COORD = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                   st.sampled_from([0.0, -0.0, 1e-300]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 2**63 - 1), _COORD, _COORD, _COORD), min_size=1,
+                max_size=4))
+def test_pose_and_transform_refilled_in_place_are_the_messages_built_apart(
+        scans: list[tuple[int, float, float, float]]) -> None:
+    """The per-scan /slam/pose, /groundtruth/pose and /tf messages, refilled in one kept
+    message each, serialize as the messages built afresh (zeros, -0.0, huge values; a scan
+    after another)."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+    from hil.slam_mcap import (
+        MAP_FRAME,
+        _map_transform,
+        _map_transform_at,
+        _pose,
+        _pose_in_frame,
+        _pose_in_frame_at,
+        _stamp,
+        _yaw,
+    )
+
+    pose_msg, tf_msg = _pose_in_frame(), _map_transform()
+    for t_ns, x, y, th in scans:
+        apart = PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, pose=_pose(x, y, th))
+        assert (_pose_in_frame_at(pose_msg, t_ns, x, y, th).SerializeToString()
+                == apart.SerializeToString())
+        tf = FrameTransform(timestamp=_stamp(t_ns), parent_frame_id=MAP_FRAME,
+                            child_frame_id="base_link", translation=Vector3(x=x, y=y, z=0.0),
+                            rotation=_yaw(th))
+        assert (_map_transform_at(tf_msg, t_ns, x, y, th).SerializeToString()
+                == FrameTransforms(transforms=[tf]).SerializeToString())
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 10**12), st.one_of(st.none(), st.tuples(
+    st.floats(0.0, 1e6), st.integers(1, 4)))), min_size=1, max_size=40))
+def test_nis_window_sum_is_the_sum_of_the_window_list(
+        tmp_path_factory: Any, steps: list[tuple[int, tuple[float, int] | None]]) -> None:
+    """/slam/nis's windowed NIS per dof: the sum of the kept values is the sum of the list
+    of the window's values in order (bit for bit), through every slide of the window."""
+    from slam.ekf import UpdateInnovation
+
+    out = tmp_path_factory.mktemp("nis") / "n.mcap"
+    t = 0
+    kept: list[tuple[int, float, int]] = []
+    expected: list[float | None] = []
+    with Recorder(out, mode="offline") as rec:
+        w = SlamRunWriter(rec, "lsda")
+        for gap, upd in steps:
+            t += gap
+            stats = None
+            if upd is not None:
+                nis, k = upd
+                stats = UpdateInnovation(nu=np.zeros(2 * k), S=np.eye(2 * k), nis=nis)
+                kept.append((t, nis, 2 * k))
+            kept = [e for e in kept if e[0] > t - round(10.0 * 1e9)]
+            dof = sum(d for *_, d in kept)
+            expected.append(sum([v for _, v, _ in kept]) / dof if dof else None)
+            w.write_nis(t, stats, list(range(upd[1])) if upd is not None else [])
+    from logs.schemas import CODEC
+
+    got = [CODEC.decode("hil.SlamNis", r.data).window_nis_per_dof
+           for r in read_messages([out], topics=["/slam/nis"])]
+    assert got == expected
