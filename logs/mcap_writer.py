@@ -47,6 +47,10 @@ from logs.wire import (
 )
 
 COMPRESSIONS = ("zstd", "")
+#: the message opcode as a plain int (an ``IntEnum`` member costs more to pack, per message)
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_MESSAGE_FIXED_SIZE = MESSAGE_FIXED.size
+_pack_message_head = MESSAGE_RECORD_HEAD.pack
 
 
 def _fsync_dir(path: Path) -> None:
@@ -210,16 +214,9 @@ class McapFileWriter:
         index = self._chunk_index.get(channel_id)
         if index is None:
             index = self._chunk_index[channel_id] = []
-        index.append(log_time_ns)
-        index.append(len(chunk))
-        chunk += MESSAGE_RECORD_HEAD.pack(
-            Opcode.MESSAGE,
-            MESSAGE_FIXED.size + len(data),
-            channel_id,
-            sequence & 0xFFFFFFFF,
-            log_time_ns,
-            publish_time_ns,
-        )
+        index += (log_time_ns, len(chunk))
+        chunk += _pack_message_head(_OP_MESSAGE, _MESSAGE_FIXED_SIZE + len(data), channel_id,
+                                    sequence & 0xFFFFFFFF, log_time_ns, publish_time_ns)
         chunk += data
         if log_time_ns < self._chunk_start_ns:
             self._chunk_start_ns = log_time_ns

@@ -82,6 +82,7 @@ def _check_times(topic: str, log_time_ns: int, publish_time_ns: int | None) -> i
 class _Encoded:
     schema_name: str
     schema_data: bytes
+    protobuf: bool  # a protobuf message class (else a logs.schemas dataclass)
 
 
 #: ``(topic, schema_name, schema_data, data, log_time_ns)`` (:meth:`Recorder.add_listener`)
@@ -207,17 +208,18 @@ class Recorder:
     def _encode(self, message: Any) -> tuple[str, bytes, bytes]:
         cls = type(message)
         enc = self._encodings.get(cls)
+        if enc is not None:  # a class seen before: its kind is known
+            data = message.SerializeToString() if enc.protobuf else CODEC.encode(message)
+            return enc.schema_name, enc.schema_data, data
         if isinstance(message, Message):
             data = message.SerializeToString()
-            if enc is None:
-                fds = build_file_descriptor_set(cls).SerializeToString()
-                enc = self._encodings[cls] = _Encoded(message.DESCRIPTOR.full_name, fds)
+            fds = build_file_descriptor_set(cls).SerializeToString()
+            enc = self._encodings[cls] = _Encoded(message.DESCRIPTOR.full_name, fds, True)
             return enc.schema_name, enc.schema_data, data
         data = CODEC.encode(message)  # SchemaError for anything else
-        if enc is None:
-            enc = self._encodings[cls] = _Encoded(
-                CODEC.schema_name(cls), CODEC.file_descriptor_set
-            )
+        enc = self._encodings[cls] = _Encoded(
+            CODEC.schema_name(cls), CODEC.file_descriptor_set, False
+        )
         return enc.schema_name, enc.schema_data, data
 
     def write(
@@ -234,7 +236,10 @@ class Recorder:
         the device's stamp where it has one (defaults to ``log_time_ns``). The channel and its
         schema are registered on the topic's first message. Thread-safe.
         """
-        publish_time_ns = _check_times(topic, log_time_ns, publish_time_ns)
+        if publish_time_ns is None and type(log_time_ns) is int and 0 <= log_time_ns <= _MAX_U64:
+            publish_time_ns = log_time_ns  # the common case of _check_times, decided as it does
+        else:
+            publish_time_ns = _check_times(topic, log_time_ns, publish_time_ns)
         schema_name, schema_data, data = self._encode(message)
         self._write_data(topic, schema_name, schema_data, data, log_time_ns, publish_time_ns)
 

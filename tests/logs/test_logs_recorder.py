@@ -207,6 +207,13 @@ def test_misuse_raises_typed_errors(tmp_path: Path) -> None:
         rec.write("/ptz/state", PtzState(0), log_time_ns=1.5)  # type: ignore[arg-type]
     with pytest.raises(RecorderError, match="log_time_ns"):
         rec.write("/ptz/state", PtzState(0), log_time_ns=-1)
+    # the common case (no publish time) decided apart: the same bounds and types
+    with pytest.raises(RecorderError, match="log_time_ns"):
+        rec.write("/ptz/state", PtzState(0), log_time_ns=2**64)
+    with pytest.raises(RecorderError, match="log_time_ns"):
+        rec.write("/ptz/state", PtzState(0), log_time_ns=True)
+    with pytest.raises(RecorderError, match="publish_time_ns"):
+        rec.write("/ptz/state", PtzState(0), log_time_ns=1, publish_time_ns=2**64)
     with pytest.raises(SchemaError, match="hil.PtzState"):
         rec.write("/can/rx", PtzState(0), log_time_ns=1)
     with pytest.raises(SchemaError):
