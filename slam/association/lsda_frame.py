@@ -79,12 +79,21 @@ class ScanCache:
     per (pairs, linearisation pose) (the last reassignment round, the joint test and the final
     new-landmark rule condition on the same hypothesis), None when its S is not positive
     definite; ``subsets``: the verification outcome per consensus subset (it does not depend
-    on the seed the subset came from).
+    on the seed the subset came from); ``rounds``: the outcome of verification from the start
+    of a refit round on, per (round, pairs), the round -1 for the conditioned (last) one: the
+    fit of a round is that of its pairs, so two subsets whose rounds meet go on the same way
+    from there (the outcome is ``(accepted pairs, joint NIS, corrected pose, fit, dropped)``,
+    or None when rejected); ``reassigned``: the reassignment of a round before the conditioned
+    one, per pairs (in their fit's own frame: the same whichever round).
     """
 
     fits: dict[Pairs, RigidFit | None] = field(default_factory=dict)
     trials: dict[tuple[Pairs, bytes], TrialUpdate | None] = field(default_factory=dict)
     subsets: dict[Pairs, Hypothesis | None] = field(default_factory=dict)
+    reassigned: dict[Pairs, list[Pair]] = field(default_factory=dict)
+    rounds: dict[tuple[int, Pairs],
+                 tuple[list[Pair], float, np.ndarray, RigidFit, int] | None] = field(
+        default_factory=dict)
 
 
 def build_frame(

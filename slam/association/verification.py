@@ -251,36 +251,89 @@ def _verify_subset(
     fit = rigid_fit(frame, seed_pairs, cache, single_pair)
     if fit is None or not heading_ok(frame, fit, heading_sigmas):
         return None
-    pairs = list(seed_pairs)
+    outcome = _refit_rounds(frame, list(seed_pairs), fit, cache, refits, heading_sigmas,
+                            single_pair)
+    if outcome is None:
+        return None
+    accepted, nis, pose_star, fit, dropped = outcome
+    return Hypothesis(pairs=list(accepted), joint_nis=nis, pose_star=pose_star.copy(), fit=fit,
+                      source=source, dropped=dropped)
+
+
+def _refit_rounds(
+    frame: ScanFrame,
+    pairs: list[Pair],
+    fit: RigidFit,
+    cache: ScanCache,
+    refits: int,
+    heading_sigmas: float,
+    single_pair: bool,
+) -> tuple[list[Pair], float, np.ndarray, RigidFit, int] | None:
+    """The refit rounds and the joint test from ``pairs`` and their ``fit`` (step 5 and 6):
+    ``(accepted, joint NIS, corrected pose, fit, dropped)`` or None. Each round's state
+    (its pairs, and for a round before the conditioned one its number) determines the rest
+    (the fit is its pairs' fit, memoised), so its outcome is remembered in ``cache.rounds``
+    and a state met again ends there."""
     cols = np.flatnonzero(frame.compatible.any(axis=0))  # reassign() needs no other column
     # refits - 1 cheap rounds in the fit's own frame (no map correlations) until the pairs
     # repeat, then one round in the filter conditioned on the pairs (conditioned_costs)
     last_round = refits - 1
+    states: list[tuple[int, tuple[Pair, ...]]] = []
+    outcome: tuple[list[Pair], float, np.ndarray, RigidFit, int] | None = None
     for round_ in range(refits):
         last = round_ == last_round
-        pose_star = corrected_pose(frame, fit)
+        # the conditioned round ends the rounds whichever it is (-1); before it, what is left
+        # depends on the round (the conditioned one comes at the latest at refits - 1)
+        state = (-1 if last else round_, tuple(pairs))
+        if state in cache.rounds:
+            outcome = cache.rounds[state]
+            break
+        states.append(state)
         if last:
-            cost = conditioned_costs(frame, pairs, pose_star, cols, cache)
-        else:
-            cost = corrected_costs(frame, fit, pose_star, cols)
-        new_pairs = reassign(frame, cost)
+            cost = conditioned_costs(frame, pairs, corrected_pose(frame, fit), cols, cache)
+            new_pairs = reassign(frame, cost)
+        else:  # a cheap round's reassignment is its pairs' (whichever round it is)
+            new_pairs = _corrected_reassignment(frame, pairs, fit, cols, cache)
         new_fit = rigid_fit(frame, new_pairs, cache, single_pair)
         if new_fit is None or not heading_ok(frame, new_fit, heading_sigmas):
-            return None
+            break  # rejected: outcome None
         converged = new_pairs == pairs
         pairs, fit = new_pairs, new_fit
-        if last:
+        if last:  # every run of the rounds ends here (refits >= 1)
+            outcome = _joint_outcome(frame, pairs, fit, cache)
             break
         if converged:
             last_round = round_ + 1  # the next round is the conditioned one
+    else:
+        if refits < 1:  # no round: the joint test on the seed's pairs and fit
+            outcome = _joint_outcome(frame, pairs, fit, cache)
+    for state in states:
+        cache.rounds[state] = outcome
+    return outcome
+
+
+def _corrected_reassignment(
+    frame: ScanFrame, pairs: list[Pair], fit: RigidFit, cols: np.ndarray, cache: ScanCache
+) -> list[Pair]:
+    """Step 5 in the fit's own frame (:func:`corrected_costs`, :func:`reassign`) for
+    ``pairs`` and their ``fit``, memoised per pairs in ``cache.reassigned``."""
+    key = tuple(pairs)
+    done = cache.reassigned.get(key)
+    if done is None:
+        done = cache.reassigned[key] = reassign(
+            frame, corrected_costs(frame, fit, corrected_pose(frame, fit), cols))
+    return list(done)
+
+
+def _joint_outcome(
+    frame: ScanFrame, pairs: list[Pair], fit: RigidFit, cache: ScanCache
+) -> tuple[list[Pair], float, np.ndarray, RigidFit, int] | None:
+    """Step 6 on the pairs of the last round: the joint test at the corrected pose."""
     pose_star = corrected_pose(frame, fit)
     accepted, nis = jc_verify(frame, pairs, pose_star, cache)
     if not accepted:
         return None
-    return Hypothesis(
-        pairs=accepted, joint_nis=nis, pose_star=pose_star, fit=fit, source=source,
-        dropped=len(pairs) - len(accepted),
-    )
+    return accepted, nis, pose_star, fit, len(pairs) - len(accepted)
 
 
 def is_weak(frame: ScanFrame, hyp: Hypothesis, min_pairs: int) -> bool:

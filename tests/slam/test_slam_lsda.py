@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from slam.association import Scan, make_associator
 from slam.association._lsda_scenes import make_scene, score
@@ -391,3 +393,70 @@ def test_the_scan_generator_is_made_only_when_an_annealed_tour_asks() -> None:
     eager = np.random.default_rng([4, 7])
     np.testing.assert_array_equal(tours[0], anneal_tour(pts, eager))
     np.testing.assert_array_equal(tours[1], anneal_tour(pts, eager))
+
+
+class _NoMemo(dict):  # type: ignore[type-arg]
+    """A memo that keeps nothing (every lookup misses): the rounds computed each time."""
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        pass
+
+
+class _CountingMemo(dict):  # type: ignore[type-arg]
+    """A memo that counts its hits."""
+
+    hits = 0
+
+    def __contains__(self, key: object) -> bool:
+        found = dict.__contains__(self, key)
+        _CountingMemo.hits += found
+        return found
+
+
+def _associate_with(memo: type[dict], ekf: Any, scan: Scan,  # type: ignore[type-arg]
+                    refits: int) -> Any:
+    """LSDA's association with the memos of the refit rounds made of ``memo``."""
+    import slam.association.pipeline as pipeline_mod
+    from slam.association.lsda_frame import ScanCache
+
+    def make() -> ScanCache:
+        cache = ScanCache()
+        cache.rounds, cache.reassigned = memo(), memo()
+        return cache
+
+    original = pipeline_mod.ScanCache
+    pipeline_mod.ScanCache = make  # type: ignore[assignment,misc]
+    try:
+        return LsdaAssociator(refits=refits).associate(ekf, scan)
+    finally:
+        pipeline_mod.ScanCache = original  # type: ignore[misc]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.05, 4.0), st.floats(0.5, 25.0),
+       st.integers(0, 4), st.sampled_from([1, 2, 3, 4]))
+def test_remembered_refit_rounds_give_the_rounds_computed_each_time(
+        seed: int, pose_sigma_m: float, heading_deg: float, n_clutter: int,
+        refits: int) -> None:
+    """ScanCache.rounds and .reassigned (two consensus subsets whose refit rounds meet go on
+    from the state already verified) change nothing: the same result, diagnostics and
+    chosen hypothesis (its source included) as each subset's rounds computed in full."""
+    ekf, scan, _ = make_scene(np.random.default_rng(seed), pose_sigma_m=pose_sigma_m,
+                              heading_sigma_rad=math.radians(heading_deg), n_clutter=n_clutter)
+    remembered = LsdaAssociator(refits=refits).associate(ekf, scan)
+    each_time = _associate_with(_NoMemo, ekf, scan, refits)
+    assert remembered.pairs == each_time.pairs
+    assert remembered.new == each_time.new and remembered.discarded == each_time.discarded
+    assert remembered.diagnostics.joint_nis == each_time.diagnostics.joint_nis
+    assert remembered.diagnostics.extra == each_time.diagnostics.extra
+
+
+def test_refit_rounds_meet_in_the_hard_scenes() -> None:
+    """The memo of the rounds is used (so that the test above compares something): scenes
+    with a large pose error, where consensus subsets converge to the same pairs."""
+    _CountingMemo.hits = 0
+    for seed in range(20):
+        ekf, scan, _ = make_scene(np.random.default_rng(seed), pose_sigma_m=3.0,
+                                  heading_sigma_rad=math.radians(20), n_clutter=2)
+        _associate_with(_CountingMemo, ekf, scan, 3)
+    assert _CountingMemo.hits > 0
