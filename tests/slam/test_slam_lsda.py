@@ -460,3 +460,40 @@ def test_refit_rounds_meet_in_the_hard_scenes() -> None:
                                   heading_sigma_rad=math.radians(20), n_clutter=2)
         _associate_with(_CountingMemo, ekf, scan, 3)
     assert _CountingMemo.hits > 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(1e-3, 1e4), st.one_of(
+    st.floats(-10.0, 10.0), st.sampled_from([0.0, -0.0, math.pi, -math.pi]))),
+    max_size=6), st.floats(1e-6, 10.0), st.floats(1e-8, 1.0))
+def test_robot_frame_covariances_in_plain_floats_are_inverses_jacobians(
+        zs: list[tuple[float, float]], var_r: float, var_b: float) -> None:
+    """The range-bearing model's G R G' in plain floats is, bit for bit, the one from
+    RangeBearingModel.inverse at the zero pose (a subclass takes that general path)."""
+    from slam.association.lsda_frame import _robot_xy_covariances
+    from slam.models.observation import RangeBearingModel
+
+    class General(RangeBearingModel):
+        pass
+
+    z = np.array(zs, dtype=float).reshape(-1, 2)
+    r = np.broadcast_to(np.diag([var_r, var_b]), (z.shape[0], 2, 2))
+    fast = _robot_xy_covariances(RangeBearingModel(), z, r)
+    general = _robot_xy_covariances(General(), z, r)
+    assert fast.shape == general.shape == (z.shape[0], 2, 2)
+    assert fast.tobytes() == general.tobytes()
+
+
+def test_a_frame_makes_its_robot_frame_points_when_first_read() -> None:
+    """ScanFrame's p, p_cov and p_trace: made on first read, the values build_frame made."""
+    ekf, scan, _ = make_scene(np.random.default_rng(3))
+    frame = _frame(ekf, scan)
+    assert "p" not in frame.__dict__ and "p_cov" not in frame.__dict__
+    z = np.asarray(scan.z, dtype=float)
+    assert np.array_equal(frame.p, ekf.observation.to_robot_xy(z))
+    g = np.array([ekf.observation.inverse(np.zeros(3), zi)[2] for zi in z])
+    r = np.broadcast_to(scan.noise_cov, (scan.size, 2, 2)) if scan.noise_cov.ndim == 2 \
+        else scan.noise_cov
+    assert np.array_equal(frame.p_cov, g @ r @ g.transpose(0, 2, 1))
+    assert np.array_equal(frame.p_trace, frame.p_cov[:, 0, 0] + frame.p_cov[:, 1, 1])
+    assert frame.m == scan.size and frame.n == frame.pred.size
