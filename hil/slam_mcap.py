@@ -194,16 +194,83 @@ def add_ellipse_spheres(spheres: RepeatedCompositeFieldContainer[SpherePrimitive
         s.color.CopyFrom(color)
 
 
-def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0.0) -> PointCloud:
-    """Landmark means as a ``foxglove.PointCloud`` (x, y, z float32 and id uint32, stride 16)."""
-    data = b"".join(struct.pack("<fffI", float(x), float(y), z_m, int(i) & 0xFFFFFFFF)
-                    for (x, y), i in zip(np.asarray(xy).reshape(-1, 2), ids))
+def _sphere_record() -> struct.Struct:
+    """The wire form of one ``SceneEntity.spheres`` entry (field 9) with every double written:
+    ``pose {position {x y z} orientation {x y z w}} size {x y z} color {r g b a}``, each field
+    its tag byte and 8 bytes (so every length is fixed). Parsed into a message it holds what
+    :func:`add_ellipse_spheres` sets field by field (the zeros are not written again when
+    the message is serialized)."""
+    d3, d4 = "B d B d B d", "B d B d B d B d"
+    return struct.Struct("<" + " ".join([
+        "B H",  # spheres (9, length-delimited), length 136 as a 2-byte varint
+        "B B", "B B", d3, "B B", d4,  # pose (1): position (1), orientation (2)
+        "B B", d3,  # size (2)
+        "B B", d4,  # color (3)
+    ]))
+
+
+_SPHERE = _sphere_record()
+_SPHERE_LEN = 2 + (2 + 27 + 2 + 36) + 2 + 27 + 2 + 36  # the sphere message: 136 bytes
+assert _SPHERE.size == 3 + _SPHERE_LEN
+_SPHERE_HEAD = (9 << 3 | 2, (_SPHERE_LEN & 0x7F | 0x80) | (_SPHERE_LEN >> 7) << 8)
+
+
+def ellipse_spheres_bytes(xy: np.ndarray, covs: np.ndarray, color: Color,
+                          n_sigma: float = 2.0) -> bytes:
+    """:func:`add_ellipse_spheres` as the wire bytes of the ``SceneEntity.spheres`` entries
+    (``entity.MergeFromString`` appends them): the same numbers from the same batched
+    eigen-decomposition and the same float expressions, packed in one struct per sphere
+    instead of a dozen field assignments (the map holds every landmark at 5 Hz)."""
+    if len(xy) == 0:
+        return b""
+    covs = np.asarray(covs, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    two_n = 2 * n_sigma
+    sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
+    pack = _SPHERE.pack
+    tag, length = _SPHERE_HEAD
+    rgba = (color.r, color.g, color.b, color.a)
+    out = []
+    for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
+            np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
+        angle = atan2(e11, e01)  # direction of the major axis
+        out.append(pack(
+            tag, length,
+            0x0A, 2 + 27 + 2 + 36,  # pose
+            0x0A, 27, 0x09, x, 0x11, y, 0x19, 0.0,  # position
+            0x12, 36, 0x09, 0.0, 0x11, 0.0, 0x19, sin(angle / 2), 0x21, cos(angle / 2),
+            0x12, 27, 0x09, two_n * sqrt(v_major), 0x11, two_n * sqrt(v_minor), 0x19, 0.05,
+            0x1A, 36, 0x09, rgba[0], 0x11, rgba[1], 0x19, rgba[2], 0x21, rgba[3],
+        ))
+    return b"".join(out)
+
+
+_POINT = struct.Struct("<fffI")
+
+
+@functools.cache
+def _cloud_prototype() -> PointCloud:
+    """What every landmark cloud shares: the frame, the stride, the fields, the identity
+    pose (copied into each cloud, then its stamp and data set)."""
     fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
               for i, n in enumerate("xyz")]
     fields.append(PackedElementField(name="id", offset=12, type=PackedElementField.UINT32))
-    cloud = PointCloud(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, point_stride=16,
-                       fields=fields, data=data)
+    cloud = PointCloud(frame_id=MAP_FRAME, point_stride=16, fields=fields)
     cloud.pose.orientation.w = 1.0
+    return cloud
+
+
+def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0.0) -> PointCloud:
+    """Landmark means as a ``foxglove.PointCloud`` (x, y, z float32 and id uint32, stride 16)."""
+    pack = _POINT.pack
+    z = float(z_m)
+    data = b"".join([pack(x, y, z, int(i) & 0xFFFFFFFF) for (x, y), i in
+                     zip(np.asarray(xy, dtype=float).reshape(-1, 2).tolist(), ids)])
+    cloud = PointCloud()
+    cloud.CopyFrom(_cloud_prototype())
+    _set_stamp(cloud.timestamp, t_ns)
+    cloud.data = data
     return cloud
 
 
@@ -382,7 +449,7 @@ class SlamRunWriter:
         entity.timestamp.CopyFrom(_stamp(t_ns))
         del entity.spheres[:]
         xy = np.asarray(landmarks_xy).reshape(-1, 2)
-        add_ellipse_spheres(entity.spheres, xy, landmark_covs, ESTIMATE_COLOR)
+        entity.MergeFromString(ellipse_spheres_bytes(xy, landmark_covs, ESTIMATE_COLOR))
         rec.write("/slam/map", update, log_time_ns=t_ns)
         if not self.points:
             return

@@ -135,6 +135,38 @@ def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
     assert filled.SerializeToString() == built.SerializeToString()
 
 
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
+                          st.floats(0.0, 10.0)), max_size=8),
+       st.sampled_from(["estimate", "truth"]), st.integers(0, 3))
+def test_map_spheres_as_wire_bytes_are_the_spheres_filled_in_place(
+        rows: list[tuple[float, float, float, float, float]], colour: str,
+        before: int) -> None:
+    """ellipse_spheres_bytes merged into the entity (the writer's map) serializes as the
+    spheres filled in place by add_ellipse_spheres: zeros, signed zeros, either colour,
+    after spheres already there."""
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+
+    from hil.slam_mcap import (
+        ESTIMATE_COLOR,
+        TRUTH_COLOR,
+        add_ellipse_spheres,
+        ellipse_spheres_bytes,
+    )
+
+    color = ESTIMATE_COLOR if colour == "estimate" else TRUTH_COLOR
+    xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
+    covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
+                     for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
+    filled, merged = SceneEntity(id="estimate"), SceneEntity(id="estimate")
+    for e in (filled, merged):
+        add_ellipse_spheres(e.spheres, xy[:before], covs[:before], ESTIMATE_COLOR)
+    add_ellipse_spheres(filled.spheres, xy, covs, color)
+    merged.MergeFromString(ellipse_spheres_bytes(xy, covs, color))
+    assert merged.SerializeToString() == filled.SerializeToString()
+    assert len(merged.spheres) == min(before, len(rows)) + len(rows)
+
+
 def _detections_built_apart(t_ns: int, pixels: list[np.ndarray],
                             outcome: list[tuple[str, int | None]],
                             true_ids: list[int] | None) -> bytes:
@@ -193,13 +225,13 @@ def test_detections_filled_in_place_are_the_message_built_apart(
     assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
 
 
-_COORD = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
-                   st.sampled_from([0.0, -0.0, 1e-300]))
+_ANY_COORD = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                       st.sampled_from([0.0, -0.0, 1e-300]))
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 2**63 - 1), _COORD, _COORD, _COORD), min_size=1,
-                max_size=4))
+@given(st.lists(st.tuples(st.integers(0, 2**63 - 1), _ANY_COORD, _ANY_COORD, _ANY_COORD),
+                min_size=1, max_size=4))
 def test_pose_and_transform_refilled_in_place_are_the_messages_built_apart(
         scans: list[tuple[int, float, float, float]]) -> None:
     """The per-scan /slam/pose, /groundtruth/pose and /tf messages, refilled in one kept
@@ -264,3 +296,40 @@ def test_nis_window_sum_is_the_sum_of_the_window_list(
     got = [CODEC.decode("hil.SlamNis", r.data).window_nis_per_dof
            for r in read_messages([out], topics=["/slam/nis"])]
     assert got == expected
+
+
+def _landmark_cloud_built_apart(t_ns: int, xy: np.ndarray, ids: list[int],
+                                z_m: float = 0.0) -> bytes:
+    """The landmark cloud built field by field, as the writer did before."""
+    import struct
+
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+    from hil.slam_mcap import MAP_FRAME, _stamp
+
+    data = b"".join(struct.pack("<fffI", float(x), float(y), z_m, int(i) & 0xFFFFFFFF)
+                    for (x, y), i in zip(np.asarray(xy).reshape(-1, 2), ids))
+    fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
+              for i, n in enumerate("xyz")]
+    fields.append(PackedElementField(name="id", offset=12, type=PackedElementField.UINT32))
+    cloud = PointCloud(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, point_stride=16,
+                       fields=fields, data=data)
+    cloud.pose.orientation.w = 1.0
+    return cloud.SerializeToString()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_COORD, _COORD, st.integers(-2**40, 2**40)), max_size=8),
+       st.integers(0, 2**63 - 1), st.integers(0, 2), st.sampled_from([0.0, -0.0, 1.5]))
+def test_landmark_cloud_from_its_prototype_is_the_cloud_built_apart(
+        rows: list[tuple[float, float, int]], t_ns: int, extra_ids: int, z_m: float) -> None:
+    """landmark_cloud (the shared fields copied from one prototype, the points packed by one
+    struct) serializes as the cloud built field by field: float32 rounding, signed zeros,
+    ids wrapped to 32 bits, more ids than points."""
+    from hil.slam_mcap import landmark_cloud
+
+    xy = np.array([(x, y) for x, y, _ in rows], dtype=float).reshape(-1, 2)
+    ids = [i for *_, i in rows] + list(range(extra_ids))
+    got = landmark_cloud(t_ns, xy, ids, z_m).SerializeToString()
+    assert got == _landmark_cloud_built_apart(t_ns, xy, ids, z_m)
