@@ -278,40 +278,71 @@ def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0
 _LABELS = {"paired": "L{}", "new": "new L{}", "discarded": "discarded", "left out": "moving"}
 
 
+def _varint(n: int) -> bytes:
+    """The protobuf varint of ``n`` >= 0."""
+    out = bytearray()
+    while n > 0x7F:
+        out.append(n & 0x7F | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _field(tag: int, payload: bytes) -> bytes:
+    """A length-delimited field: its tag byte (field number < 16), the length, the payload."""
+    return bytes((tag,)) + _varint(len(payload)) + payload
+
+
+_POINT2 = struct.Struct("<BBBdBd")  # a Point2 entry: tag, length 18, x (1), y (2)
+#: the fixed fields of a detection's PointsAnnotation and TextAnnotation
+_LINE_LOOP = bytes((2 << 3, PointsAnnotation.LINE_LOOP))
+_THICKNESS = b"\x39" + struct.pack("<d", 3.0)
+_FONT_SIZE = b"\x21" + struct.pack("<d", 14.0)
+
+
+@functools.cache
+def _colour_fields(what: str) -> tuple[bytes, bytes]:
+    """A decision's colour as PointsAnnotation.outline_color (4) and TextAnnotation.text_color
+    (5) fields."""
+    colour = DETECTION_COLORS[what].SerializeToString()
+    return _field(4 << 3 | 2, colour), _field(5 << 3 | 2, colour)
+
+
+@functools.lru_cache(maxsize=4096)
+def _metadata_field(key: str, value: str) -> bytes:
+    """One PointsAnnotation.metadata (8) entry."""
+    return _field(8 << 3 | 2, _field(0x0A, key.encode()) + _field(0x12, value.encode()))
+
+
 def detection_annotations(t_ns: int, pixels: Sequence[np.ndarray],
                           outcome: Sequence[tuple[str, int | None]],
                           true_ids: Sequence[int] | None = None) -> ImageAnnotations:
-    """The ``/slam/detections`` message of :meth:`SlamRunWriter.write_detections`, each
-    annotation filled in place in the message (a frame's few outlines: building each part
-    apart and copying it in was most of the time; the same bytes)."""
-    ts = _stamp(t_ns)
-    msg = ImageAnnotations()
-    add_points, add_text = msg.points.add, msg.texts.add
+    """The ``/slam/detections`` message of :meth:`SlamRunWriter.write_detections`: every
+    field of every annotation written as wire bytes, then parsed into the message at once (a
+    frame's few outlines: building them field by field was most of the time; the message
+    holds the same values, so it serializes to the same bytes)."""
+    stamp = _field(0x0A, _stamp(t_ns).SerializeToString())  # field 1 of both annotations
+    pack_point = _POINT2.pack
+    parts: list[bytes] = []
     for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
-        colour = DETECTION_COLORS[what]
-        ann = add_points()
-        ann.timestamp.CopyFrom(ts)
-        ann.type = PointsAnnotation.LINE_LOOP
-        add_point = ann.points.add
-        for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist():
-            add_point(x=u, y=v)
-        ann.outline_color.CopyFrom(colour)
-        ann.thickness = 3.0
-        meta = ann.metadata
-        meta.add(key="observation", value=str(i))
-        meta.add(key="decision", value=what)
-        meta.add(key="landmark_id", value="" if lid is None else str(lid))
+        outline, text_colour = _colour_fields(what)
+        points = [pack_point(3 << 3 | 2, 18, 0x09, u, 0x11, v)
+                  for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist()]
+        meta = [_metadata_field("observation", str(i)), _metadata_field("decision", what),
+                _metadata_field("landmark_id", "" if lid is None else str(lid))]
         label = _LABELS[what].format(lid)
         if true_ids is not None:
-            meta.add(key="true_id", value=str(true_ids[i]))
+            meta.append(_metadata_field("true_id", str(true_ids[i])))
             label += f" (true {true_ids[i]})"
-        if len(ann.points):
-            text = add_text()
-            text.timestamp.CopyFrom(ts)
-            text.position.CopyFrom(ann.points[0])
-            text.text = label
-            text.font_size = 14.0
-            text.text_color.CopyFrom(colour)
+        parts.append(_field(2 << 3 | 2, b"".join(
+            [stamp, _LINE_LOOP, *points, outline, _THICKNESS, *meta])))
+        if points:
+            position = b"\x12" + points[0][1:]  # the first point as TextAnnotation.position (2)
+            parts.append(_field(3 << 3 | 2, b"".join(
+                [stamp, position, _field(3 << 3 | 2, label.encode()), _FONT_SIZE,
+                 text_colour])))
+    msg = ImageAnnotations()
+    msg.ParseFromString(b"".join(parts))
     return msg
 
 

@@ -333,3 +333,24 @@ def test_landmark_cloud_from_its_prototype_is_the_cloud_built_apart(
     ids = [i for *_, i in rows] + list(range(extra_ids))
     got = landmark_cloud(t_ns, xy, ids, z_m).SerializeToString()
     assert got == _landmark_cloud_built_apart(t_ns, xy, ids, z_m)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.lists(st.tuples(_ANY_COORD, _ANY_COORD), max_size=5),
+                          st.sampled_from(["paired", "new", "discarded", "left out"]),
+                          st.one_of(st.none(), st.integers(0, 10**6)),
+                          st.integers(-10**6, 10**6)), max_size=5),
+       st.booleans(), st.integers(0, 2**63 - 1))
+def test_detections_as_wire_bytes_hold_any_values(
+        rows: list[tuple[list[tuple[float, float]], str, int | None, int]], with_ids: bool,
+        t_ns: int) -> None:
+    """detection_annotations (every field written as wire bytes, parsed at once) serializes
+    as the message built field by field for any pixel values (signed zeros, huge ones, empty
+    outlines), ids and stamps (varints of every length)."""
+    from hil.slam_mcap import detection_annotations
+
+    pixels = [np.array(pts, dtype=float).reshape(-1, 2) for pts, *_ in rows]
+    outcome = [(what, lid) for _, what, lid, _ in rows]
+    ids = [t for *_, t in rows] if with_ids else None
+    got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
+    assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
