@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import math
 import shutil
@@ -26,7 +27,7 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -208,6 +209,25 @@ def replay(
     return replay_runs(log, [(da, out)], progress=progress, **kw)[0]
 
 
+#: the cyclic collector's first threshold while the replay runs (Python's default is 700): the
+#: loop makes and drops many small containers (protobuf and numpy wrappers, tuples of the
+#: steps); at 700 the collector ran 280 times on the demo's log for 0.10 s of CPU, at 10000
+#: 18 times for 0.06 s (the same peak memory, 200 MB)
+REPLAY_GC_THRESHOLD = 10_000
+
+
+@contextmanager
+def _fewer_collections(threshold: int = REPLAY_GC_THRESHOLD) -> Iterator[None]:
+    """Raise the collector's first-generation threshold to at least ``threshold`` for the
+    block, then put the thresholds back (the collector's work only: nothing else changes)."""
+    old = gc.get_threshold()
+    gc.set_threshold(max(threshold, old[0]), *old[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+
+
 def replay_runs(
     log: Path,
     runs: list[tuple[str, Path]],
@@ -294,7 +314,7 @@ def replay_runs(
     limits = threadpool_limits(limits=1, user_api="blas")
     slam_stages: list[SlamStage] = []
     t0, cpu0 = time.perf_counter(), time.process_time()
-    with limits, ExitStack() as files:
+    with limits, _fewer_collections(), ExitStack() as files:
         for i, (da, out) in enumerate(runs):
             rec = files.enter_context(Recorder(
                 out, overwrite=True, mode="offline", compression_level=OUT_COMPRESSION_LEVEL,

@@ -266,3 +266,27 @@ def test_frames_are_copied_as_recorded_and_left_out_with_no_frames(
     rest = [r for r in _records(out) if r[0] not in topics]
     assert not [r for r in _records(bare) if r[0] in topics]
     assert _records(bare) == rest
+
+
+def test_the_replay_raises_the_collectors_threshold_and_puts_it_back() -> None:
+    """replay_runs' loop runs with the first-generation threshold at least
+    REPLAY_GC_THRESHOLD; the thresholds are put back after (an error included), and a higher
+    one set by the caller is kept."""
+    import gc
+
+    from hil.commands.replay import REPLAY_GC_THRESHOLD, _fewer_collections
+
+    old = gc.get_threshold()
+    try:
+        gc.set_threshold(700, 11, 12)
+        with _fewer_collections():
+            assert gc.get_threshold() == (REPLAY_GC_THRESHOLD, 11, 12)
+        assert gc.get_threshold() == (700, 11, 12)
+        with pytest.raises(RuntimeError), _fewer_collections():
+            raise RuntimeError("a failing replay")
+        assert gc.get_threshold() == (700, 11, 12)
+        gc.set_threshold(50_000, 10, 10)
+        with _fewer_collections():
+            assert gc.get_threshold() == (50_000, 10, 10)
+    finally:
+        gc.set_threshold(*old)
