@@ -371,7 +371,7 @@ class SlamStage:
             true_pose=self._true_pose_at(d.stamp_ns), z=z, noise_cov=noise,
             true_ids=true_ids, pairs=pairs, new=new, discarded=discarded,
             joint_nis=d.joint_nis, fallbacks=d.fallbacks,
-            landmark_ids=[int(v) for v in runner.book.ids[slots]],
+            landmark_ids=np.asarray(runner.book.ids[slots], dtype=np.int64).tolist(),
         )
         self.writer.write_nis(d.stamp_ns, ekf.last_update if d.joint_dof else None,
                               [lid for _, lid in d.pairs])
