@@ -219,9 +219,11 @@ REPLAY_GC_THRESHOLD = 10_000
 @contextmanager
 def _fewer_collections(threshold: int = REPLAY_GC_THRESHOLD) -> Iterator[None]:
     """Raise the collector's first-generation threshold to at least ``threshold`` for the
-    block, then put the thresholds back (the collector's work only: nothing else changes)."""
+    block, then put the thresholds back (the collector's work only: nothing else changes). A
+    threshold of 0 (automatic collection off) stays 0."""
     old = gc.get_threshold()
-    gc.set_threshold(max(threshold, old[0]), *old[1:])
+    if old[0]:
+        gc.set_threshold(max(threshold, old[0]), *old[1:])
     try:
         yield
     finally:

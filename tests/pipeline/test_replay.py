@@ -271,7 +271,7 @@ def test_frames_are_copied_as_recorded_and_left_out_with_no_frames(
 def test_the_replay_raises_the_collectors_threshold_and_puts_it_back() -> None:
     """replay_runs' loop runs with the first-generation threshold at least
     REPLAY_GC_THRESHOLD; the thresholds are put back after (an error included), and a higher
-    one set by the caller is kept."""
+    one set by the caller is kept, and 0 (collection off) too."""
     import gc
 
     from hil.commands.replay import REPLAY_GC_THRESHOLD, _fewer_collections
@@ -288,5 +288,8 @@ def test_the_replay_raises_the_collectors_threshold_and_puts_it_back() -> None:
         gc.set_threshold(50_000, 10, 10)
         with _fewer_collections():
             assert gc.get_threshold() == (50_000, 10, 10)
+        gc.set_threshold(0, 10, 10)  # automatic collection off: left off
+        with _fewer_collections():
+            assert gc.get_threshold() == (0, 10, 10)
     finally:
         gc.set_threshold(*old)
