@@ -44,7 +44,6 @@ from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
-from google.protobuf.internal.containers import RepeatedCompositeFieldContainer
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from logs import Recorder
@@ -167,39 +166,12 @@ def ellipse_sphere(
     )
 
 
-def add_ellipse_spheres(spheres: RepeatedCompositeFieldContainer[SpherePrimitive],
-                        xy: np.ndarray, covs: np.ndarray, color: Color,
-                        n_sigma: float = 2.0) -> None:
-    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2), appended to
-    the repeated field ``spheres`` (a ``SceneEntity.spheres``): one batched eigen-decomposition,
-    each sphere filled in place, without building each one apart and copying it in (the map
-    holds every landmark at 5 Hz)."""
-    if len(xy) == 0:
-        return
-    covs = np.asarray(covs, dtype=float)
-    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
-    vals = np.clip(vals, 1e-12, None)
-    two_n = 2 * n_sigma
-    add = spheres.add
-    sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
-    for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
-            np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
-        angle = atan2(e11, e01)  # direction of the major axis
-        s = add()
-        position, orientation, size = s.pose.position, s.pose.orientation, s.size
-        position.x, position.y, position.z = x, y, 0.0
-        orientation.x, orientation.y = 0.0, 0.0
-        orientation.z, orientation.w = sin(angle / 2), cos(angle / 2)
-        size.x, size.y, size.z = two_n * sqrt(v_major), two_n * sqrt(v_minor), 0.05
-        s.color.CopyFrom(color)
-
-
 def _sphere_record() -> struct.Struct:
     """The wire form of one ``SceneEntity.spheres`` entry (field 9) with every double written:
     ``pose {position {x y z} orientation {x y z w}} size {x y z} color {r g b a}``, each field
     its tag byte and 8 bytes (so every length is fixed). Parsed into a message it holds what
-    :func:`add_ellipse_spheres` sets field by field (the zeros are not written again when
-    the message is serialized)."""
+    setting the fields one by one would (the zeros are not written again when the message is
+    serialized)."""
     d3, d4 = "B d B d B d", "B d B d B d B d"
     return struct.Struct("<" + " ".join([
         "B H",  # spheres (9, length-delimited), length 136 as a 2-byte varint
@@ -217,10 +189,10 @@ _SPHERE_HEAD = (9 << 3 | 2, (_SPHERE_LEN & 0x7F | 0x80) | (_SPHERE_LEN >> 7) << 
 
 def ellipse_spheres_bytes(xy: np.ndarray, covs: np.ndarray, color: Color,
                           n_sigma: float = 2.0) -> bytes:
-    """:func:`add_ellipse_spheres` as the wire bytes of the ``SceneEntity.spheres`` entries
-    (``entity.MergeFromString`` appends them): the same numbers from the same batched
-    eigen-decomposition and the same float expressions, packed in one struct per sphere
-    instead of a dozen field assignments (the map holds every landmark at 5 Hz)."""
+    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2) as the wire
+    bytes of ``SceneEntity.spheres`` entries (``entity.MergeFromString`` appends them): one
+    batched eigen-decomposition, the spheres' numbers in plain floats, each sphere packed by
+    one struct instead of a dozen field assignments (the map holds every landmark at 5 Hz)."""
     if len(xy) == 0:
         return b""
     covs = np.asarray(covs, dtype=float)

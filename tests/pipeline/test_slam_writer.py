@@ -114,25 +114,47 @@ def _spheres_built_apart(xy: np.ndarray, covs: np.ndarray, color: Any) -> list[A
     return out
 
 
+def _spheres_filled_in_place(spheres: Any, xy: np.ndarray, covs: np.ndarray, color: Any,
+                             n_sigma: float = 2.0) -> None:
+    """The map's spheres filled field by field into the repeated field ``spheres``, as the
+    writer did before (the reference of ellipse_spheres_bytes)."""
+    if len(xy) == 0:
+        return
+    covs = np.asarray(covs, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    two_n = 2 * n_sigma
+    for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
+            np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
+        angle = math.atan2(e11, e01)
+        s = spheres.add()
+        position, orientation, size = s.pose.position, s.pose.orientation, s.size
+        position.x, position.y, position.z = x, y, 0.0
+        orientation.x, orientation.y = 0.0, 0.0
+        orientation.z, orientation.w = math.sin(angle / 2), math.cos(angle / 2)
+        size.x, size.y, size.z = two_n * math.sqrt(v_major), two_n * math.sqrt(v_minor), 0.05
+        s.color.CopyFrom(color)
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
                           st.floats(0.0, 10.0)), max_size=8))
-def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
+def test_map_spheres_as_wire_bytes_are_the_spheres_built_apart(
         rows: list[tuple[float, float, float, float, float]]) -> None:
-    """add_ellipse_spheres (each sphere filled inside the entity) writes the bytes of the
-    spheres built apart and copied in, as the writer did before, zeros and signed zeros
+    """ellipse_spheres_bytes (the writer's map spheres) writes the bytes of the spheres
+    built apart and copied in, as the writer did at first, zeros and signed zeros
     included."""
     from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 
-    from hil.slam_mcap import ESTIMATE_COLOR, add_ellipse_spheres
+    from hil.slam_mcap import ESTIMATE_COLOR, ellipse_spheres_bytes
 
     xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
     covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
                      for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
     built = SceneEntity(id="estimate", spheres=_spheres_built_apart(xy, covs, ESTIMATE_COLOR))
-    filled = SceneEntity(id="estimate")
-    add_ellipse_spheres(filled.spheres, xy, covs, ESTIMATE_COLOR)
-    assert filled.SerializeToString() == built.SerializeToString()
+    merged = SceneEntity(id="estimate")
+    merged.MergeFromString(ellipse_spheres_bytes(xy, covs, ESTIMATE_COLOR))
+    assert merged.SerializeToString() == built.SerializeToString()
 
 
 @settings(max_examples=150, deadline=None)
@@ -143,16 +165,11 @@ def test_map_spheres_as_wire_bytes_are_the_spheres_filled_in_place(
         rows: list[tuple[float, float, float, float, float]], colour: str,
         before: int) -> None:
     """ellipse_spheres_bytes merged into the entity (the writer's map) serializes as the
-    spheres filled in place by add_ellipse_spheres: zeros, signed zeros, either colour,
-    after spheres already there."""
+    spheres filled in place field by field: zeros, signed zeros, either colour, after spheres
+    already there."""
     from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 
-    from hil.slam_mcap import (
-        ESTIMATE_COLOR,
-        TRUTH_COLOR,
-        add_ellipse_spheres,
-        ellipse_spheres_bytes,
-    )
+    from hil.slam_mcap import ESTIMATE_COLOR, TRUTH_COLOR, ellipse_spheres_bytes
 
     color = ESTIMATE_COLOR if colour == "estimate" else TRUTH_COLOR
     xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
@@ -160,8 +177,8 @@ def test_map_spheres_as_wire_bytes_are_the_spheres_filled_in_place(
                      for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
     filled, merged = SceneEntity(id="estimate"), SceneEntity(id="estimate")
     for e in (filled, merged):
-        add_ellipse_spheres(e.spheres, xy[:before], covs[:before], ESTIMATE_COLOR)
-    add_ellipse_spheres(filled.spheres, xy, covs, color)
+        _spheres_filled_in_place(e.spheres, xy[:before], covs[:before], ESTIMATE_COLOR)
+    _spheres_filled_in_place(filled.spheres, xy, covs, color)
     merged.MergeFromString(ellipse_spheres_bytes(xy, covs, color))
     assert merged.SerializeToString() == filled.SerializeToString()
     assert len(merged.spheres) == min(before, len(rows)) + len(rows)
