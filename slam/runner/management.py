@@ -97,6 +97,8 @@ class LandmarkBook:
 
     def add(self, n: int, decision: int, confirmed: bool) -> np.ndarray:
         """Append ``n`` slots with fresh ids; returns the ids."""
+        if n == 0:  # most decisions add none: the arrays stay as they are
+            return np.zeros(0, dtype=np.int64)
         ids = np.arange(self._next_id, self._next_id + n, dtype=np.int64)
         self._next_id += n
         self.ids = np.concatenate((self.ids, ids))

@@ -204,3 +204,22 @@ def test_management_removes_the_duplicates_of_the_experiment() -> None:
     assert off.duplicates == 10
     assert on.duplicates <= 2
     assert on.counts["expired"] + on.counts["removed_misses"] + on.counts["merged"] > 0
+
+
+def test_a_book_given_no_new_slots_is_unchanged() -> None:
+    """LandmarkBook.add(0) (most decisions): an empty int64 array of ids, the book as before;
+    the next ids follow on."""
+    from slam.runner.management import LandmarkBook
+
+    book = LandmarkBook()
+    assert book.add(2, 0, True).tolist() == [0, 1]
+    before = {k: getattr(book, k).copy() for k in ("ids", "confirmed", "hits",
+                                                   "first_decision", "misses")}
+    ids = book.add(0, 1, False)
+    assert ids.dtype == np.int64 and ids.shape == (0,)
+    for k, v in before.items():
+        got = getattr(book, k)
+        assert got.dtype == v.dtype and np.array_equal(got, v)
+    assert book.add(1, 2, False).tolist() == [2]
+    assert book.confirmed.tolist() == [True, True, False] and len(book) == 3
+    assert book.first_decision.tolist() == [0, 0, 2] and book.hits.tolist() == [1, 1, 1]
