@@ -272,11 +272,10 @@ _THICKNESS = b"\x39" + struct.pack("<d", 3.0)
 _FONT_SIZE = b"\x21" + struct.pack("<d", 14.0)
 
 
-@functools.cache
-def _colour_fields(what: str) -> tuple[bytes, bytes]:
-    """A decision's colour as PointsAnnotation.outline_color (4) and TextAnnotation.text_color
+@functools.lru_cache(maxsize=64)
+def _colour_fields(colour: bytes) -> tuple[bytes, bytes]:
+    """A serialized colour as PointsAnnotation.outline_color (4) and TextAnnotation.text_color
     (5) fields."""
-    colour = DETECTION_COLORS[what].SerializeToString()
     return _field(4 << 3 | 2, colour), _field(5 << 3 | 2, colour)
 
 
@@ -297,7 +296,7 @@ def detection_annotations(t_ns: int, pixels: Sequence[np.ndarray],
     pack_point = _POINT2.pack
     parts: list[bytes] = []
     for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
-        outline, text_colour = _colour_fields(what)
+        outline, text_colour = _colour_fields(DETECTION_COLORS[what].SerializeToString())
         points = [pack_point(3 << 3 | 2, 18, 0x09, u, 0x11, v)
                   for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist()]
         meta = [_metadata_field("observation", str(i)), _metadata_field("decision", what),
