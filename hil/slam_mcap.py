@@ -44,7 +44,6 @@ from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
-from google.protobuf.internal.containers import RepeatedCompositeFieldContainer
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from logs import Recorder
@@ -101,6 +100,57 @@ def _pose(x: float, y: float, theta: float) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw(theta))
 
 
+def _set_stamp(ts: Timestamp, t_ns: int) -> None:
+    """:func:`_stamp` written into ``ts`` (a message's present timestamp field)."""
+    ts.seconds, ts.nanos = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+
+
+def _set_pose(pose: Pose, x: float, y: float, theta: float) -> None:
+    """:func:`_pose` written into ``pose`` (a message's present pose field, whose position and
+    orientation are present)."""
+    position, orientation = pose.position, pose.orientation
+    position.x, position.y, position.z = x, y, 0.0
+    orientation.x, orientation.y = 0.0, 0.0
+    orientation.z, orientation.w = math.sin(theta / 2), math.cos(theta / 2)
+
+
+def _pose_in_frame() -> PoseInFrame:
+    """A ``PoseInFrame`` in :data:`MAP_FRAME` with every field :func:`_pose_in_frame_at` sets
+    present (refilled at each scan: the bytes of one built afresh, a fraction of the cost)."""
+    return PoseInFrame(timestamp=Timestamp(), frame_id=MAP_FRAME,
+                       pose=Pose(position=Vector3(), orientation=Quaternion()))
+
+
+def _pose_in_frame_at(msg: PoseInFrame, t_ns: int, x: float, y: float,
+                      theta: float) -> PoseInFrame:
+    """``msg`` (from :func:`_pose_in_frame`) holding ``PoseInFrame(timestamp=_stamp(t_ns),
+    frame_id=MAP_FRAME, pose=_pose(x, y, theta))``."""
+    _set_stamp(msg.timestamp, t_ns)
+    _set_pose(msg.pose, x, y, theta)
+    return msg
+
+
+def _map_transform() -> FrameTransforms:
+    """The ``/tf`` message (map -> base_link) with every field :func:`_map_transform_at` sets
+    present."""
+    tf = FrameTransform(timestamp=Timestamp(), parent_frame_id=MAP_FRAME,
+                        child_frame_id="base_link", translation=Vector3(), rotation=Quaternion())
+    return FrameTransforms(transforms=[tf])
+
+
+def _map_transform_at(msg: FrameTransforms, t_ns: int, x: float, y: float,
+                      theta: float) -> FrameTransforms:
+    """``msg`` (from :func:`_map_transform`) holding the transform of ``/tf`` at ``t_ns``:
+    translation (x, y, 0), rotation :func:`_yaw` (theta)."""
+    tf = msg.transforms[0]
+    _set_stamp(tf.timestamp, t_ns)
+    translation, rotation = tf.translation, tf.rotation
+    translation.x, translation.y, translation.z = x, y, 0.0
+    rotation.x, rotation.y = 0.0, 0.0
+    rotation.z, rotation.w = math.sin(theta / 2), math.cos(theta / 2)
+    return msg
+
+
 def ellipse_sphere(
     xy: np.ndarray, cov: np.ndarray, color: Color, n_sigma: float = 2.0
 ) -> SpherePrimitive:
@@ -116,43 +166,83 @@ def ellipse_sphere(
     )
 
 
-def add_ellipse_spheres(spheres: RepeatedCompositeFieldContainer[SpherePrimitive],
-                        xy: np.ndarray, covs: np.ndarray, color: Color,
-                        n_sigma: float = 2.0) -> None:
-    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2), appended to
-    the repeated field ``spheres`` (a ``SceneEntity.spheres``): one batched eigen-decomposition,
-    each sphere filled in place, without building each one apart and copying it in (the map
-    holds every landmark at 5 Hz)."""
+def _sphere_record() -> struct.Struct:
+    """The wire form of one ``SceneEntity.spheres`` entry (field 9) with every double written:
+    ``pose {position {x y z} orientation {x y z w}} size {x y z} color {r g b a}``, each field
+    its tag byte and 8 bytes (so every length is fixed). Parsed into a message it holds what
+    setting the fields one by one would (the zeros are not written again when the message is
+    serialized)."""
+    d3, d4 = "B d B d B d", "B d B d B d B d"
+    return struct.Struct("<" + " ".join([
+        "B H",  # spheres (9, length-delimited), length 136 as a 2-byte varint
+        "B B", "B B", d3, "B B", d4,  # pose (1): position (1), orientation (2)
+        "B B", d3,  # size (2)
+        "B B", d4,  # color (3)
+    ]))
+
+
+_SPHERE = _sphere_record()
+_SPHERE_LEN = 2 + (2 + 27 + 2 + 36) + 2 + 27 + 2 + 36  # the sphere message: 136 bytes
+assert _SPHERE.size == 3 + _SPHERE_LEN
+_SPHERE_HEAD = (9 << 3 | 2, (_SPHERE_LEN & 0x7F | 0x80) | (_SPHERE_LEN >> 7) << 8)
+
+
+def ellipse_spheres_bytes(xy: np.ndarray, covs: np.ndarray, color: Color,
+                          n_sigma: float = 2.0) -> bytes:
+    """:func:`ellipse_sphere` of each row of ``xy`` (N, 2) and ``covs`` (N, 2, 2) as the wire
+    bytes of ``SceneEntity.spheres`` entries (``entity.MergeFromString`` appends them): one
+    batched eigen-decomposition, the spheres' numbers in plain floats, each sphere packed by
+    one struct instead of a dozen field assignments (the map holds every landmark at 5 Hz)."""
     if len(xy) == 0:
-        return
+        return b""
     covs = np.asarray(covs, dtype=float)
     vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
     vals = np.clip(vals, 1e-12, None)
     two_n = 2 * n_sigma
-    add = spheres.add
     sin, cos, sqrt, atan2 = math.sin, math.cos, math.sqrt, math.atan2
+    pack = _SPHERE.pack
+    tag, length = _SPHERE_HEAD
+    rgba = (color.r, color.g, color.b, color.a)
+    out = []
     for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
             np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
         angle = atan2(e11, e01)  # direction of the major axis
-        s = add()
-        position, orientation, size = s.pose.position, s.pose.orientation, s.size
-        position.x, position.y, position.z = x, y, 0.0
-        orientation.x, orientation.y = 0.0, 0.0
-        orientation.z, orientation.w = sin(angle / 2), cos(angle / 2)
-        size.x, size.y, size.z = two_n * sqrt(v_major), two_n * sqrt(v_minor), 0.05
-        s.color.CopyFrom(color)
+        out.append(pack(
+            tag, length,
+            0x0A, 2 + 27 + 2 + 36,  # pose
+            0x0A, 27, 0x09, x, 0x11, y, 0x19, 0.0,  # position
+            0x12, 36, 0x09, 0.0, 0x11, 0.0, 0x19, sin(angle / 2), 0x21, cos(angle / 2),
+            0x12, 27, 0x09, two_n * sqrt(v_major), 0x11, two_n * sqrt(v_minor), 0x19, 0.05,
+            0x1A, 36, 0x09, rgba[0], 0x11, rgba[1], 0x19, rgba[2], 0x21, rgba[3],
+        ))
+    return b"".join(out)
+
+
+_POINT = struct.Struct("<fffI")
+
+
+@functools.cache
+def _cloud_prototype() -> PointCloud:
+    """What every landmark cloud shares: the frame, the stride, the fields, the identity
+    pose (copied into each cloud, then its stamp and data set)."""
+    fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
+              for i, n in enumerate("xyz")]
+    fields.append(PackedElementField(name="id", offset=12, type=PackedElementField.UINT32))
+    cloud = PointCloud(frame_id=MAP_FRAME, point_stride=16, fields=fields)
+    cloud.pose.orientation.w = 1.0
+    return cloud
 
 
 def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0.0) -> PointCloud:
     """Landmark means as a ``foxglove.PointCloud`` (x, y, z float32 and id uint32, stride 16)."""
-    data = b"".join(struct.pack("<fffI", float(x), float(y), z_m, int(i) & 0xFFFFFFFF)
-                    for (x, y), i in zip(np.asarray(xy).reshape(-1, 2), ids))
-    fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
-              for i, n in enumerate("xyz")]
-    fields.append(PackedElementField(name="id", offset=12, type=PackedElementField.UINT32))
-    cloud = PointCloud(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, point_stride=16,
-                       fields=fields, data=data)
-    cloud.pose.orientation.w = 1.0
+    pack = _POINT.pack
+    z = float(z_m)
+    data = b"".join([pack(x, y, z, int(i) & 0xFFFFFFFF) for (x, y), i in
+                     zip(np.asarray(xy, dtype=float).reshape(-1, 2).tolist(), ids)])
+    cloud = PointCloud()
+    cloud.CopyFrom(_cloud_prototype())
+    _set_stamp(cloud.timestamp, t_ns)
+    cloud.data = data
     return cloud
 
 
@@ -160,40 +250,70 @@ def landmark_cloud(t_ns: int, xy: np.ndarray, ids: Sequence[int], z_m: float = 0
 _LABELS = {"paired": "L{}", "new": "new L{}", "discarded": "discarded", "left out": "moving"}
 
 
+def _varint(n: int) -> bytes:
+    """The protobuf varint of ``n`` >= 0."""
+    out = bytearray()
+    while n > 0x7F:
+        out.append(n & 0x7F | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _field(tag: int, payload: bytes) -> bytes:
+    """A length-delimited field: its tag byte (field number < 16), the length, the payload."""
+    return bytes((tag,)) + _varint(len(payload)) + payload
+
+
+_POINT2 = struct.Struct("<BBBdBd")  # a Point2 entry: tag, length 18, x (1), y (2)
+#: the fixed fields of a detection's PointsAnnotation and TextAnnotation
+_LINE_LOOP = bytes((2 << 3, PointsAnnotation.LINE_LOOP))
+_THICKNESS = b"\x39" + struct.pack("<d", 3.0)
+_FONT_SIZE = b"\x21" + struct.pack("<d", 14.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _colour_fields(colour: bytes) -> tuple[bytes, bytes]:
+    """A serialized colour as PointsAnnotation.outline_color (4) and TextAnnotation.text_color
+    (5) fields."""
+    return _field(4 << 3 | 2, colour), _field(5 << 3 | 2, colour)
+
+
+@functools.lru_cache(maxsize=4096)
+def _metadata_field(key: str, value: str) -> bytes:
+    """One PointsAnnotation.metadata (8) entry."""
+    return _field(8 << 3 | 2, _field(0x0A, key.encode()) + _field(0x12, value.encode()))
+
+
 def detection_annotations(t_ns: int, pixels: Sequence[np.ndarray],
                           outcome: Sequence[tuple[str, int | None]],
                           true_ids: Sequence[int] | None = None) -> ImageAnnotations:
-    """The ``/slam/detections`` message of :meth:`SlamRunWriter.write_detections`, each
-    annotation filled in place in the message (a frame's few outlines: building each part
-    apart and copying it in was most of the time; the same bytes)."""
-    ts = _stamp(t_ns)
-    msg = ImageAnnotations()
-    add_points, add_text = msg.points.add, msg.texts.add
+    """The ``/slam/detections`` message of :meth:`SlamRunWriter.write_detections`: every
+    field of every annotation written as wire bytes, then parsed into the message at once (a
+    frame's few outlines: building them field by field was most of the time; the message
+    holds the same values, so it serializes to the same bytes)."""
+    stamp = _field(0x0A, _stamp(t_ns).SerializeToString())  # field 1 of both annotations
+    pack_point = _POINT2.pack
+    parts: list[bytes] = []
     for i, (px, (what, lid)) in enumerate(zip(pixels, outcome)):
-        colour = DETECTION_COLORS[what]
-        ann = add_points()
-        ann.timestamp.CopyFrom(ts)
-        ann.type = PointsAnnotation.LINE_LOOP
-        add_point = ann.points.add
-        for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist():
-            add_point(x=u, y=v)
-        ann.outline_color.CopyFrom(colour)
-        ann.thickness = 3.0
-        meta = ann.metadata
-        meta.add(key="observation", value=str(i))
-        meta.add(key="decision", value=what)
-        meta.add(key="landmark_id", value="" if lid is None else str(lid))
+        outline, text_colour = _colour_fields(DETECTION_COLORS[what].SerializeToString())
+        points = [pack_point(3 << 3 | 2, 18, 0x09, u, 0x11, v)
+                  for u, v in np.asarray(px, dtype=float).reshape(-1, 2).tolist()]
+        meta = [_metadata_field("observation", str(i)), _metadata_field("decision", what),
+                _metadata_field("landmark_id", "" if lid is None else str(lid))]
         label = _LABELS[what].format(lid)
         if true_ids is not None:
-            meta.add(key="true_id", value=str(true_ids[i]))
+            meta.append(_metadata_field("true_id", str(true_ids[i])))
             label += f" (true {true_ids[i]})"
-        if len(ann.points):
-            text = add_text()
-            text.timestamp.CopyFrom(ts)
-            text.position.CopyFrom(ann.points[0])
-            text.text = label
-            text.font_size = 14.0
-            text.text_color.CopyFrom(colour)
+        parts.append(_field(2 << 3 | 2, b"".join(
+            [stamp, _LINE_LOOP, *points, outline, _THICKNESS, *meta])))
+        if points:
+            position = b"\x12" + points[0][1:]  # the first point as TextAnnotation.position (2)
+            parts.append(_field(3 << 3 | 2, b"".join(
+                [stamp, position, _field(3 << 3 | 2, label.encode()), _FONT_SIZE,
+                 text_colour])))
+    msg = ImageAnnotations()
+    msg.ParseFromString(b"".join(parts))
     return msg
 
 
@@ -221,22 +341,30 @@ class SlamRunWriter:
     _map_msg: SceneUpdate | None = None
     _path_msg: PosesInFrame | None = None
     _path_n: int = 0
+    #: the NIS of each entry of ``_window`` (the same order: their sum, without a list)
+    _window_nis: deque[float] = field(default_factory=deque)
+    #: the per-scan pose and transform messages, refilled at each scan (same bytes)
+    _pose_msg: PoseInFrame = field(default_factory=_pose_in_frame)
+    _true_pose_msg: PoseInFrame = field(default_factory=_pose_in_frame)
+    _tf_msg: FrameTransforms = field(default_factory=_map_transform)
 
     def write_nis(self, t_ns: int, stats: UpdateInnovation | None,
                   landmark_ids: list[int]) -> None:
         """``/slam/nis`` of one scan: ``stats`` of its update (None when nothing was paired)
         and the landmark of each pairing, in the update's order."""
-        win = self._window
+        win, win_nis = self._window, self._window_nis
         if stats is not None:
             win.append((t_ns, stats.nis, stats.dof))
+            win_nis.append(stats.nis)
             self._window_dof += stats.dof
         horizon = t_ns - round(NIS_WINDOW_S * 1e9)
         while win and win[0][0] <= horizon:
             self._window_dof -= win.popleft()[2]
+            win_nis.popleft()
         dof = self._window_dof  # an exact integer sum, kept as the window moves
         per_dof = wlo = whi = None
         if dof:
-            per_dof = sum([v for _, v, _ in win]) / dof
+            per_dof = sum(win_nis) / dof  # the window's values in order, as a list's sum
             lo, hi = nis_bounds(dof, gate=self.nis_gate)
             wlo, whi = float(lo), float(hi)
         if stats is None:
@@ -248,7 +376,7 @@ class SlamRunWriter:
             msg = SlamNis(
                 stamp_ns=t_ns, nis=stats.nis, dof=stats.dof,
                 lower=_opt(float(lo) * stats.dof), upper=_opt(float(hi) * stats.dof),
-                pair_nis=tuple(float(v) for v in stats.pair_nis()),
+                pair_nis=tuple(np.asarray(stats.pair_nis(), dtype=float).tolist()),
                 pair_landmark_ids=tuple(int(j) for j in landmark_ids),
                 window_s=NIS_WINDOW_S, window_nis_per_dof=per_dof, window_lower=wlo,
                 window_upper=whi, gated=self.nis_gate is not None, jacobians=self.jacobians,
@@ -287,22 +415,21 @@ class SlamRunWriter:
         final: bool = False,
     ) -> None:
         rec = self.recorder
-        x, y, th = (float(v) for v in est_pose)
-        rec.write("/slam/pose", PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
-                                            pose=_pose(x, y, th)), log_time_ns=t_ns)
+        # plain floats (tolist: the values float() gives); the messages are refilled in place
+        x, y, th = np.asarray(est_pose, dtype=float).tolist()
+        rec.write("/slam/pose", _pose_in_frame_at(self._pose_msg, t_ns, x, y, th),
+                  log_time_ns=t_ns)
         rec.write("/slam/pose_covariance",
                   PoseCovariance(stamp_ns=t_ns, frame_id=MAP_FRAME,
-                                 covariance=tuple(float(v) for v in pose_cov.ravel())),
+                                 covariance=tuple(
+                                     np.asarray(pose_cov, dtype=float).ravel().tolist())),
                   log_time_ns=t_ns)
         if true_pose is not None:
+            tx, ty, tth = np.asarray(true_pose, dtype=float).tolist()
             rec.write("/groundtruth/pose",
-                      PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
-                                  pose=_pose(*(float(v) for v in true_pose))),
+                      _pose_in_frame_at(self._true_pose_msg, t_ns, tx, ty, tth),
                       log_time_ns=t_ns)
-        tf = FrameTransform(timestamp=_stamp(t_ns), parent_frame_id=MAP_FRAME,
-                            child_frame_id="base_link", translation=Vector3(x=x, y=y, z=0.0),
-                            rotation=_yaw(th))
-        rec.write("/tf", FrameTransforms(transforms=[tf]), log_time_ns=t_ns)
+        rec.write("/tf", _map_transform_at(self._tf_msg, t_ns, x, y, th), log_time_ns=t_ns)
         if not self.path_xy or self.path_min_step_m <= 0.0 or math.hypot(
                 x - self.path_xy[-1][0], y - self.path_xy[-1][1]) >= self.path_min_step_m:
             self.path_xy.append((x, y))
@@ -324,7 +451,7 @@ class SlamRunWriter:
         entity.timestamp.CopyFrom(_stamp(t_ns))
         del entity.spheres[:]
         xy = np.asarray(landmarks_xy).reshape(-1, 2)
-        add_ellipse_spheres(entity.spheres, xy, landmark_covs, ESTIMATE_COLOR)
+        entity.MergeFromString(ellipse_spheres_bytes(xy, landmark_covs, ESTIMATE_COLOR))
         rec.write("/slam/map", update, log_time_ns=t_ns)
         if not self.points:
             return
@@ -371,13 +498,15 @@ class SlamRunWriter:
                             fallbacks: Sequence[object]) -> None:
         rec = self.recorder
         covs = noise_cov if noise_cov.ndim == 3 else np.broadcast_to(noise_cov, (len(z), 2, 2))
+        # plain floats of the rows (tolist: the values float() gives each element)
+        zs = np.asarray(z, dtype=float)[:, :2].tolist()
+        cs = np.asarray(covs[: len(zs)], dtype=float).reshape(len(zs), 4).tolist()
         observations = tuple(
             LandmarkObservation(
-                range_m=float(z[i, 0]), bearing_rad=float(z[i, 1]),
-                covariance=tuple(float(v) for v in covs[i].ravel()),
+                range_m=r, bearing_rad=b, covariance=tuple(c),
                 true_id=None if true_ids is None else int(true_ids[i]),
             )
-            for i in range(len(z))
+            for i, ((r, b), c) in enumerate(zip(zs, cs))
         )
         rec.write("/perception/landmarks",
                   LandmarkObservations(stamp_ns=t_ns, observations=observations),

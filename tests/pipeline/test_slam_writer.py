@@ -114,25 +114,74 @@ def _spheres_built_apart(xy: np.ndarray, covs: np.ndarray, color: Any) -> list[A
     return out
 
 
+def _spheres_filled_in_place(spheres: Any, xy: np.ndarray, covs: np.ndarray, color: Any,
+                             n_sigma: float = 2.0) -> None:
+    """The map's spheres filled field by field into the repeated field ``spheres``, as the
+    writer did before (the reference of ellipse_spheres_bytes)."""
+    if len(xy) == 0:
+        return
+    covs = np.asarray(covs, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    vals = np.clip(vals, 1e-12, None)
+    two_n = 2 * n_sigma
+    for (x, y), (v_minor, v_major), ((_, e01), (_, e11)) in zip(
+            np.asarray(xy, dtype=float).tolist(), vals.tolist(), vecs.tolist()):
+        angle = math.atan2(e11, e01)
+        s = spheres.add()
+        position, orientation, size = s.pose.position, s.pose.orientation, s.size
+        position.x, position.y, position.z = x, y, 0.0
+        orientation.x, orientation.y = 0.0, 0.0
+        orientation.z, orientation.w = math.sin(angle / 2), math.cos(angle / 2)
+        size.x, size.y, size.z = two_n * math.sqrt(v_major), two_n * math.sqrt(v_minor), 0.05
+        s.color.CopyFrom(color)
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
                           st.floats(0.0, 10.0)), max_size=8))
-def test_map_spheres_filled_in_place_are_the_spheres_built_apart(
+def test_map_spheres_as_wire_bytes_are_the_spheres_built_apart(
         rows: list[tuple[float, float, float, float, float]]) -> None:
-    """add_ellipse_spheres (each sphere filled inside the entity) writes the bytes of the
-    spheres built apart and copied in, as the writer did before, zeros and signed zeros
+    """ellipse_spheres_bytes (the writer's map spheres) writes the bytes of the spheres
+    built apart and copied in, as the writer did at first, zeros and signed zeros
     included."""
     from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 
-    from hil.slam_mcap import ESTIMATE_COLOR, add_ellipse_spheres
+    from hil.slam_mcap import ESTIMATE_COLOR, ellipse_spheres_bytes
 
     xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
     covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
                      for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
     built = SceneEntity(id="estimate", spheres=_spheres_built_apart(xy, covs, ESTIMATE_COLOR))
-    filled = SceneEntity(id="estimate")
-    add_ellipse_spheres(filled.spheres, xy, covs, ESTIMATE_COLOR)
-    assert filled.SerializeToString() == built.SerializeToString()
+    merged = SceneEntity(id="estimate")
+    merged.MergeFromString(ellipse_spheres_bytes(xy, covs, ESTIMATE_COLOR))
+    assert merged.SerializeToString() == built.SerializeToString()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_COORD, _COORD, st.floats(0.0, 10.0), st.floats(-1.0, 1.0),
+                          st.floats(0.0, 10.0)), max_size=8),
+       st.sampled_from(["estimate", "truth"]), st.integers(0, 3))
+def test_map_spheres_as_wire_bytes_are_the_spheres_filled_in_place(
+        rows: list[tuple[float, float, float, float, float]], colour: str,
+        before: int) -> None:
+    """ellipse_spheres_bytes merged into the entity (the writer's map) serializes as the
+    spheres filled in place field by field: zeros, signed zeros, either colour, after spheres
+    already there."""
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+
+    from hil.slam_mcap import ESTIMATE_COLOR, TRUTH_COLOR, ellipse_spheres_bytes
+
+    color = ESTIMATE_COLOR if colour == "estimate" else TRUTH_COLOR
+    xy = np.array([(x, y) for x, y, *_ in rows], dtype=float).reshape(-1, 2)
+    covs = np.array([[[a, b * math.sqrt(a * d)], [b * math.sqrt(a * d), d]]
+                     for _, _, a, b, d in rows], dtype=float).reshape(-1, 2, 2)
+    filled, merged = SceneEntity(id="estimate"), SceneEntity(id="estimate")
+    for e in (filled, merged):
+        _spheres_filled_in_place(e.spheres, xy[:before], covs[:before], ESTIMATE_COLOR)
+    _spheres_filled_in_place(filled.spheres, xy, covs, color)
+    merged.MergeFromString(ellipse_spheres_bytes(xy, covs, color))
+    assert merged.SerializeToString() == filled.SerializeToString()
+    assert len(merged.spheres) == min(before, len(rows)) + len(rows)
 
 
 def _detections_built_apart(t_ns: int, pixels: list[np.ndarray],
@@ -187,6 +236,137 @@ def test_detections_filled_in_place_are_the_message_built_apart(
               .astype(np.float32 if float32 else float) for k, *_ in rows]
     if pixels and pixels[0].size:
         pixels[0][0] = 0.0  # a corner at the origin: its point is still written
+    outcome = [(what, lid) for _, what, lid, _ in rows]
+    ids = [t for *_, t in rows] if with_ids else None
+    got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
+    assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
+
+
+_ANY_COORD = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                       st.sampled_from([0.0, -0.0, 1e-300]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 2**63 - 1), _ANY_COORD, _ANY_COORD, _ANY_COORD),
+                min_size=1, max_size=4))
+def test_pose_and_transform_refilled_in_place_are_the_messages_built_apart(
+        scans: list[tuple[int, float, float, float]]) -> None:
+    """The per-scan /slam/pose, /groundtruth/pose and /tf messages, refilled in one kept
+    message each, serialize as the messages built afresh (zeros, -0.0, huge values; a scan
+    after another)."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+    from hil.slam_mcap import (
+        MAP_FRAME,
+        _map_transform,
+        _map_transform_at,
+        _pose,
+        _pose_in_frame,
+        _pose_in_frame_at,
+        _stamp,
+        _yaw,
+    )
+
+    pose_msg, tf_msg = _pose_in_frame(), _map_transform()
+    for t_ns, x, y, th in scans:
+        apart = PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, pose=_pose(x, y, th))
+        assert (_pose_in_frame_at(pose_msg, t_ns, x, y, th).SerializeToString()
+                == apart.SerializeToString())
+        tf = FrameTransform(timestamp=_stamp(t_ns), parent_frame_id=MAP_FRAME,
+                            child_frame_id="base_link", translation=Vector3(x=x, y=y, z=0.0),
+                            rotation=_yaw(th))
+        assert (_map_transform_at(tf_msg, t_ns, x, y, th).SerializeToString()
+                == FrameTransforms(transforms=[tf]).SerializeToString())
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 10**12), st.one_of(st.none(), st.tuples(
+    st.floats(0.0, 1e6), st.integers(1, 4)))), min_size=1, max_size=40))
+def test_nis_window_sum_is_the_sum_of_the_window_list(
+        tmp_path_factory: Any, steps: list[tuple[int, tuple[float, int] | None]]) -> None:
+    """/slam/nis's windowed NIS per dof: the sum of the kept values is the sum of the list
+    of the window's values in order (bit for bit), through every slide of the window."""
+    from slam.ekf import UpdateInnovation
+
+    out = tmp_path_factory.mktemp("nis") / "n.mcap"
+    t = 0
+    kept: list[tuple[int, float, int]] = []
+    expected: list[float | None] = []
+    with Recorder(out, mode="offline") as rec:
+        w = SlamRunWriter(rec, "lsda")
+        for gap, upd in steps:
+            t += gap
+            stats = None
+            if upd is not None:
+                nis, k = upd
+                stats = UpdateInnovation(nu=np.zeros(2 * k), S=np.eye(2 * k), nis=nis)
+                kept.append((t, nis, 2 * k))
+            kept = [e for e in kept if e[0] > t - round(10.0 * 1e9)]
+            dof = sum(d for *_, d in kept)
+            expected.append(sum([v for _, v, _ in kept]) / dof if dof else None)
+            w.write_nis(t, stats, list(range(upd[1])) if upd is not None else [])
+    from logs.schemas import CODEC
+
+    got = [CODEC.decode("hil.SlamNis", r.data).window_nis_per_dof
+           for r in read_messages([out], topics=["/slam/nis"])]
+    assert got == expected
+
+
+def _landmark_cloud_built_apart(t_ns: int, xy: np.ndarray, ids: list[int],
+                                z_m: float = 0.0) -> bytes:
+    """The landmark cloud built field by field, as the writer did before."""
+    import struct
+
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+    from hil.slam_mcap import MAP_FRAME, _stamp
+
+    data = b"".join(struct.pack("<fffI", float(x), float(y), z_m, int(i) & 0xFFFFFFFF)
+                    for (x, y), i in zip(np.asarray(xy).reshape(-1, 2), ids))
+    fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32)
+              for i, n in enumerate("xyz")]
+    fields.append(PackedElementField(name="id", offset=12, type=PackedElementField.UINT32))
+    cloud = PointCloud(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, point_stride=16,
+                       fields=fields, data=data)
+    cloud.pose.orientation.w = 1.0
+    return cloud.SerializeToString()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_COORD, _COORD, st.integers(-2**40, 2**40)), max_size=8),
+       st.integers(0, 2**63 - 1), st.integers(0, 2), st.sampled_from([0.0, -0.0, 1.5]))
+def test_landmark_cloud_from_its_prototype_is_the_cloud_built_apart(
+        rows: list[tuple[float, float, int]], t_ns: int, extra_ids: int, z_m: float) -> None:
+    """landmark_cloud (the shared fields copied from one prototype, the points packed by one
+    struct) serializes as the cloud built field by field: float32 rounding, signed zeros,
+    ids wrapped to 32 bits, more ids than points."""
+    from hil.slam_mcap import landmark_cloud
+
+    xy = np.array([(x, y) for x, y, _ in rows], dtype=float).reshape(-1, 2)
+    ids = [i for *_, i in rows] + list(range(extra_ids))
+    got = landmark_cloud(t_ns, xy, ids, z_m).SerializeToString()
+    assert got == _landmark_cloud_built_apart(t_ns, xy, ids, z_m)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.lists(st.tuples(_ANY_COORD, _ANY_COORD), max_size=5),
+                          st.sampled_from(["paired", "new", "discarded", "left out"]),
+                          st.one_of(st.none(), st.integers(0, 10**6)),
+                          st.integers(-10**6, 10**6)), max_size=5),
+       st.booleans(), st.integers(0, 2**63 - 1))
+def test_detections_as_wire_bytes_hold_any_values(
+        rows: list[tuple[list[tuple[float, float]], str, int | None, int]], with_ids: bool,
+        t_ns: int) -> None:
+    """detection_annotations (every field written as wire bytes, parsed at once) serializes
+    as the message built field by field for any pixel values (signed zeros, huge ones, empty
+    outlines), ids and stamps (varints of every length)."""
+    from hil.slam_mcap import detection_annotations
+
+    pixels = [np.array(pts, dtype=float).reshape(-1, 2) for pts, *_ in rows]
     outcome = [(what, lid) for _, what, lid, _ in rows]
     ids = [t for *_, t in rows] if with_ids else None
     got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()

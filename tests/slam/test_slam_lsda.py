@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from slam.association import Scan, make_associator
 from slam.association._lsda_scenes import make_scene, score
@@ -391,3 +393,107 @@ def test_the_scan_generator_is_made_only_when_an_annealed_tour_asks() -> None:
     eager = np.random.default_rng([4, 7])
     np.testing.assert_array_equal(tours[0], anneal_tour(pts, eager))
     np.testing.assert_array_equal(tours[1], anneal_tour(pts, eager))
+
+
+class _NoMemo(dict):  # type: ignore[type-arg]
+    """A memo that keeps nothing (every lookup misses): the rounds computed each time."""
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        pass
+
+
+class _CountingMemo(dict):  # type: ignore[type-arg]
+    """A memo that counts its hits."""
+
+    hits = 0
+
+    def __contains__(self, key: object) -> bool:
+        found = dict.__contains__(self, key)
+        _CountingMemo.hits += found
+        return found
+
+
+def _associate_with(memo: type[dict], ekf: Any, scan: Scan,  # type: ignore[type-arg]
+                    refits: int) -> Any:
+    """LSDA's association with the memos of the refit rounds made of ``memo``."""
+    import slam.association.pipeline as pipeline_mod
+    from slam.association.lsda_frame import ScanCache
+
+    def make() -> ScanCache:
+        cache = ScanCache()
+        cache.rounds, cache.reassigned = memo(), memo()
+        return cache
+
+    original = pipeline_mod.ScanCache
+    pipeline_mod.ScanCache = make  # type: ignore[assignment,misc]
+    try:
+        return LsdaAssociator(refits=refits).associate(ekf, scan)
+    finally:
+        pipeline_mod.ScanCache = original  # type: ignore[misc]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.05, 4.0), st.floats(0.5, 25.0),
+       st.integers(0, 4), st.sampled_from([1, 2, 3, 4]))
+def test_remembered_refit_rounds_give_the_rounds_computed_each_time(
+        seed: int, pose_sigma_m: float, heading_deg: float, n_clutter: int,
+        refits: int) -> None:
+    """ScanCache.rounds and .reassigned (two consensus subsets whose refit rounds meet go on
+    from the state already verified) change nothing: the same result, diagnostics and
+    chosen hypothesis (its source included) as each subset's rounds computed in full."""
+    ekf, scan, _ = make_scene(np.random.default_rng(seed), pose_sigma_m=pose_sigma_m,
+                              heading_sigma_rad=math.radians(heading_deg), n_clutter=n_clutter)
+    remembered = LsdaAssociator(refits=refits).associate(ekf, scan)
+    each_time = _associate_with(_NoMemo, ekf, scan, refits)
+    assert remembered.pairs == each_time.pairs
+    assert remembered.new == each_time.new and remembered.discarded == each_time.discarded
+    assert remembered.diagnostics.joint_nis == each_time.diagnostics.joint_nis
+    assert remembered.diagnostics.extra == each_time.diagnostics.extra
+
+
+def test_refit_rounds_meet_in_the_hard_scenes() -> None:
+    """The memo of the rounds is used (so that the test above compares something): scenes
+    with a large pose error, where consensus subsets converge to the same pairs."""
+    _CountingMemo.hits = 0
+    for seed in range(20):
+        ekf, scan, _ = make_scene(np.random.default_rng(seed), pose_sigma_m=3.0,
+                                  heading_sigma_rad=math.radians(20), n_clutter=2)
+        _associate_with(_CountingMemo, ekf, scan, 3)
+    assert _CountingMemo.hits > 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(1e-3, 1e4), st.one_of(
+    st.floats(-10.0, 10.0), st.sampled_from([0.0, -0.0, math.pi, -math.pi]))),
+    max_size=6), st.floats(1e-6, 10.0), st.floats(1e-8, 1.0))
+def test_robot_frame_covariances_in_plain_floats_are_inverses_jacobians(
+        zs: list[tuple[float, float]], var_r: float, var_b: float) -> None:
+    """The range-bearing model's G R G' in plain floats is, bit for bit, the one from
+    RangeBearingModel.inverse at the zero pose (a subclass takes that general path)."""
+    from slam.association.lsda_frame import _robot_xy_covariances
+    from slam.models.observation import RangeBearingModel
+
+    class General(RangeBearingModel):
+        pass
+
+    z = np.array(zs, dtype=float).reshape(-1, 2)
+    r = np.broadcast_to(np.diag([var_r, var_b]), (z.shape[0], 2, 2))
+    fast = _robot_xy_covariances(RangeBearingModel(), z, r)
+    general = _robot_xy_covariances(General(), z, r)
+    assert fast.shape == general.shape == (z.shape[0], 2, 2)
+    assert fast.tobytes() == general.tobytes()
+
+
+def test_a_frame_makes_its_robot_frame_points_when_first_read() -> None:
+    """ScanFrame's p, p_cov and p_trace: made on first read, the values build_frame made."""
+    ekf, scan, _ = make_scene(np.random.default_rng(3))
+    frame = _frame(ekf, scan)
+    assert "p" not in frame.__dict__ and "p_cov" not in frame.__dict__
+    z = np.asarray(scan.z, dtype=float)
+    assert np.array_equal(frame.p, ekf.observation.to_robot_xy(z))
+    g = np.array([ekf.observation.inverse(np.zeros(3), zi)[2] for zi in z])
+    r = np.broadcast_to(scan.noise_cov, (scan.size, 2, 2)) if scan.noise_cov.ndim == 2 \
+        else scan.noise_cov
+    assert np.array_equal(frame.p_cov, g @ r @ g.transpose(0, 2, 1))
+    assert np.array_equal(frame.p_trace, frame.p_cov[:, 0, 0] + frame.p_cov[:, 1, 1])
+    assert frame.m == scan.size and frame.n == frame.pred.size
