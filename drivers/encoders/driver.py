@@ -270,6 +270,8 @@ class EncoderDriver(ReopeningDriver[OdometryEvent, can.BusABC]):
         period = cfg.nominal_period_s
         if cfg.mapping is not None and cfg.dbc_path is not None:
             decoder = DbcWheelDecoder(cfg.dbc_path, cfg.mapping)
+            for note in decoder.dbc_notes:  # what had to be relaxed to read a car's DBC
+                LOG.warning("%s: %s", cfg.dbc_path, note)
             cycle_ms = decoder.message.cycle_time
             if period is None and cycle_ms:
                 period = cycle_ms / 1000.0

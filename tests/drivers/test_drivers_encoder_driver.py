@@ -346,3 +346,32 @@ def test_a_dbc_message_without_cycle_time_guesses_no_lost_frames(
         h = driver.health()
     assert h.decoded == 4 and h.outages == 1 and h.counter_gaps == gaps
     assert len(events) >= 2 and h.checksum_failures == 0
+
+
+def test_a_car_dbc_loaded_with_relaxations_is_warned_and_decodes(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A DBC whose mapped message holds overlapping signals (other readings of its bytes, as
+    real cars' DBCs have): the driver says at configure what was relaxed, once, and decodes
+    the mapped wheels from their own bits (cantools alone decodes nothing of such a message)."""
+    dbc = tmp_path / "car.dbc"
+    dbc.write_text('VERSION ""\n\nBU_: XXX\n\nBO_ 464 WHEEL: 8 XXX\n'
+                   ' SG_ RL : 0|16@1+ (0.01,0) [0|655.35] "km/h" XXX\n'
+                   ' SG_ RR : 16|16@1+ (0.01,0) [0|655.35] "km/h" XXX\n'
+                   ' SG_ ALT : 8|16@1+ (1,0) [0|65535] "" XXX\n')
+    cfg = EncoderDriverConfig.from_config({
+        "geometry": {"wheel_radius_m": 0.33, "track_width_m": 1.6}, "dbc": str(dbc),
+        "nominal_period_s": 0.02,
+        "mapping": {"message": "WHEEL", "left_signal": "RL", "right_signal": "RR",
+                    "kind": "speed", "speed_unit": "km/h"}})
+    speed = (360).to_bytes(2, "little")  # 3.60 km/h = 1 m/s
+    frames = [can.Message(timestamp=1000.0 + 0.02 * k, arbitration_id=464,
+                          is_extended_id=False, data=speed + speed + bytes(4))
+              for k in range(4)]
+    with EncoderDriver(ScriptedBus(list(frames)), ManualClock(), cfg) as driver:
+        events = driver.poll()
+        h = driver.health()
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"
+              and "strict checks" in r.getMessage()]
+    assert len(warned) == 1 and str(dbc) in warned[0]
+    assert h.decoded == 4 and h.decode_errors == 0
+    assert events and all(e.v_left_mps == pytest.approx(1.0) for e in events)
