@@ -30,8 +30,9 @@ reads 81 and :func:`load_dbc` 111; 54 of the 58 complete ones.
 
 from __future__ import annotations
 
+import functools
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -128,74 +129,67 @@ def _drop_bad_comments(text: str) -> tuple[str, int]:
     return _CM_ANY.sub(keep, text), dropped
 
 
-def _add_leading_zeros(text: str) -> tuple[str, int]:
-    """``text`` with ``.25`` read as ``0.25`` in the signal lines (factor, offset, range)."""
+def _per_line(text: str, fix: Callable[[str], tuple[str, int]]) -> tuple[str, int]:
+    """``text`` with ``fix(line) -> (line, changes)`` applied to every line; the changes."""
     count = 0
     lines = []
     for line in text.splitlines(keepends=True):
-        if line.lstrip().startswith("SG_ "):
-            line, n = _BARE_FRACTION.subn(r"\g<1>0.", line)
-            count += n
+        line, n = fix(line)
+        count += n
         lines.append(line)
     return "".join(lines), count
 
 
-def _end_val_lines(text: str) -> tuple[str, int]:
-    """``text`` with the ``VAL_`` lines that lack their closing ``;`` closed."""
-    count = 0
-    lines = []
-    for line in text.splitlines(keepends=True):
-        body = line.rstrip()
-        if body.lstrip().startswith("VAL_ ") and not body.endswith(";"):
-            line = body + " ;" + line[len(body):]
-            count += 1
-        lines.append(line)
-    return "".join(lines), count
+def _leading_zero(line: str) -> tuple[str, int]:
+    """``.25`` read as ``0.25`` in a signal line (factor, offset, range)."""
+    if line.lstrip().startswith("SG_ "):
+        return _BARE_FRACTION.subn(r"\g<1>0.", line)
+    return line, 0
+
+
+def _closed_val(line: str) -> tuple[str, int]:
+    """A ``VAL_`` line that lacks its closing ``;``, closed."""
+    body = line.rstrip()
+    if body.lstrip().startswith("VAL_ ") and not body.endswith(";"):
+        return body + " ;" + line[len(body):], 1
+    return line, 0
+
+
+#: (what cantools' reason says, the fix of the text, the note of ``n`` fixes), tried in order,
+#: each at most once
+_RELAXATIONS: tuple[tuple[tuple[str, ...], Callable[[str], tuple[str, int]], str], ...] = (
+    (("more than 11 bits",), _flag_extended,
+     "{n} message id(s) above 0x7FF without the extended flag read as extended (29-bit) ids"),
+    (("unused VAL_",), _drop_unused_val,
+     "{n} VAL_ table(s) of signals that do not exist left out"),
+    (("Invalid syntax", "CM_"), _drop_bad_comments,
+     "{n} comment(s) (CM_) in a form cantools does not parse left out"),
+    (("Invalid syntax", "SG_"), lambda t: _per_line(t, _leading_zero),
+     "{n} number(s) without a leading zero (.25) in signal lines read as 0.25"),
+    (("Invalid syntax", "VAL_"), lambda t: _per_line(t, _closed_val),
+     "{n} VAL_ line(s) without their closing ';' closed"),
+)
 
 
 def load_dbc_text(text: str, source: str = "<text>") -> LoadedDbc:
     """:func:`load_dbc` of DBC text; ``source`` names it in messages."""
     notes: list[str] = []
     strict = True
-    tried: set[str] = set()
+    tried: set[int] = set()
     while True:
         try:
             db = cantools.database.load_string(text, database_format="dbc", strict=strict)
             return LoadedDbc(db, tuple(notes))
         except Exception as exc:  # cantools raises parse errors of several kinds
             reason = _first_line(exc)
-            if "more than 11 bits" in reason and "ids" not in tried:
-                tried.add("ids")
-                text, n = _flag_extended(text)
+            fix = next((k for k, (needles, _, _) in enumerate(_RELAXATIONS)
+                        if k not in tried and all(w in reason for w in needles)), None)
+            if fix is not None:
+                tried.add(fix)
+                _, relax, note = _RELAXATIONS[fix]
+                text, n = relax(text)
                 if n:
-                    notes.append(f"{n} message id(s) above 0x7FF without the extended flag "
-                                 "read as extended (29-bit) ids")
-                    continue
-            elif "unused VAL_" in reason and "val" not in tried:
-                tried.add("val")
-                text, n = _drop_unused_val(text)
-                if n:
-                    notes.append(f"{n} VAL_ table(s) of signals that do not exist left out")
-                    continue
-            elif "Invalid syntax" in reason and "CM_" in reason and "comments" not in tried:
-                tried.add("comments")
-                text, n = _drop_bad_comments(text)
-                if n:
-                    notes.append(f"{n} comment(s) (CM_) in a form cantools does not parse "
-                                 "left out")
-                    continue
-            elif "Invalid syntax" in reason and "SG_" in reason and "zeros" not in tried:
-                tried.add("zeros")
-                text, n = _add_leading_zeros(text)
-                if n:
-                    notes.append(f"{n} number(s) without a leading zero (.25) in signal "
-                                 "lines read as 0.25")
-                    continue
-            elif "Invalid syntax" in reason and "VAL_" in reason and "vals" not in tried:
-                tried.add("vals")
-                text, n = _end_val_lines(text)
-                if n:
-                    notes.append(f"{n} VAL_ line(s) without their closing ';' closed")
+                    notes.append(note.format(n=n))
                     continue
             elif strict and ("overlapping" in reason or "does not fit" in reason):
                 strict = False
@@ -230,36 +224,40 @@ def bit_positions(signal: Any) -> list[int]:
     return bits
 
 
+def _bit_conflict(signals: Iterable[Any], size_bits: int | None = None
+                  ) -> tuple[Any, Any | None] | None:
+    """The first signal (in order) past ``size_bits`` bits, as ``(signal, None)``, or sharing
+    bits with an earlier one that can be in the same frame, as ``(earlier, signal)``; None."""
+    used: dict[int, Any] = {}
+    for sig in signals:
+        bits = bit_positions(sig)
+        if size_bits is not None and (min(bits) < 0 or max(bits) >= size_bits):
+            return sig, None
+        for b in bits:
+            other = used.get(b)
+            if other is not None and not _other_pages(other, sig):
+                return other, sig
+            used[b] = sig
+    return None
+
+
 def mapped_signals_problem(message: Any, names: Iterable[str]) -> str | None:
     """Why the signals ``names`` of a cantools message cannot all be read from its frames (a
     signal past the message's length, or two that share bits in one frame), or None. What
     cantools' strict load checks for all signals, for the ones a driver reads."""
     by_name = {s.name: s for s in message.signals}
-    size = 8 * int(message.length)
-    used: dict[int, str] = {}
-    for name in names:
-        sig = by_name[name]
-        bits = bit_positions(sig)
-        if min(bits) < 0 or max(bits) >= size:
-            return f"signal {name} does not fit in the {message.length}-byte message"
-        for b in bits:
-            other = used.get(b)
-            if other is not None and not _other_pages(by_name[other], sig):
-                return f"signals {other} and {name} share bits"
-            used[b] = name
-    return None
+    conflict = _bit_conflict([by_name[n] for n in names], 8 * int(message.length))
+    if conflict is None:
+        return None
+    first, second = conflict
+    if second is None:
+        return f"signal {first.name} does not fit in the {message.length}-byte message"
+    return f"signals {first.name} and {second.name} share bits"
 
 
 def overlapping(message: Any) -> bool:
     """Whether two signals of a message that can be in one frame share bits."""
-    used: dict[int, Any] = {}
-    for sig in message.signals:
-        for b in bit_positions(sig):
-            other = used.get(b)
-            if other is not None and not _other_pages(other, sig):
-                return True
-            used[b] = sig
-    return False
+    return _bit_conflict(message.signals) is not None
 
 
 class MessageDecoder:
@@ -268,19 +266,19 @@ class MessageDecoder:
     cannot decode at all, is decoded signal by signal (each signal's own bits)."""
 
     def __init__(self, message: Any, *, decode_choices: bool = True) -> None:
-        from cantools.database.utils import create_encode_decode_formats
-
         self.message = message
         self.decode_choices = decode_choices
-        self._alone: list[tuple[Any, Any]] | None = None
+        #: ``decode(data) -> {signal: value}``: cantools' own where it can decode the message
+        self.decode: Callable[[bytes], Mapping[str, Any]] = functools.partial(
+            message.decode, decode_choices=decode_choices, scaling=True)
         if overlapping(message) and not message.is_multiplexed():
+            from cantools.database.utils import create_encode_decode_formats
+
             self._alone = [(sig, create_encode_decode_formats([sig], message.length))
                            for sig in message.signals]
+            self.decode = self._one_by_one
 
-    def decode(self, data: bytes) -> dict[str, Any]:
-        if self._alone is None:
-            return dict(self.message.decode(data, decode_choices=self.decode_choices,
-                                            scaling=True))
+    def _one_by_one(self, data: bytes) -> dict[str, Any]:
         from cantools.database.utils import decode_data
 
         out: dict[str, Any] = {}
