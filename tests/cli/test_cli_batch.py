@@ -348,4 +348,4 @@ def test_paper_experiment_falls_back_to_this_process(
                  "--methods", "known", "--workers", "2", "-o", str(out)]) == 0
     assert "running in this process instead" in caplog.text
     doc = json.loads((out / "results.json").read_text())
-    assert "local Dask" not in json.dumps(doc.get("parallelism", doc))
+    assert doc["parallelism"]["where"] == "in this process"
