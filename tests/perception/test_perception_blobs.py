@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hil_mocks.render import ImageEffects, Post, RenderCamera, Renderer, RenderWorld
-from perception.blobs import PALETTE, BlobExtractor, BlobSettings, ColourRange
+from perception.blobs import PALETTE, BlobExtractor, BlobSettings, ColourRange, PaletteMasks
 from perception.camera import CameraModel
 from perception.errors import FrameError, SettingsError
 
@@ -135,3 +138,68 @@ def test_search_decimation_must_be_a_positive_integer() -> None:
         with pytest.raises(SettingsError) as info:
             BlobSettings(search_decimation=bad)  # type: ignore[arg-type]
         assert info.value.key == "search_decimation"
+
+
+@st.composite
+def colour_ranges(draw: st.DrawFn) -> ColourRange:
+    """Any valid HSV box, wrapped hues included."""
+    h = sorted(draw(st.lists(st.integers(0, 179), min_size=2, max_size=2)))
+    if draw(st.booleans()):
+        h.reverse()  # lo > hi: wraps through 0
+    s = sorted(draw(st.lists(st.integers(0, 255), min_size=2, max_size=2)))
+    v = sorted(draw(st.lists(st.integers(0, 255), min_size=2, max_size=2)))
+    return ColourRange("c", (h[0], s[0], v[0]), (h[1], s[1], v[1]))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(colours=st.lists(colour_ranges(), min_size=1, max_size=10), seed=st.integers(0, 2**31))
+def test_palette_masks_equal_each_colours_inrange(colours: list[ColourRange], seed: int) -> None:
+    """The one-pass masks are each colour's ``inRange`` mask, byte for byte: on every value of
+    each channel (the other two held inside the box, and outside it), and on random images
+    whose values include the hue 180..255 that 8-bit HSV never holds, or whose S (V) lies
+    below every colour's."""
+    pm = PaletteMasks(colours)
+    rng = np.random.default_rng(seed)
+    images = [rng.integers(0, 256, (17, 23, 3), dtype=np.uint8)]
+    # below every colour's S (or V) floor: the empty masks' early return
+    for ch in (1, 2):
+        floor = min(c.hsv_lo[ch] for c in colours)
+        if floor > 0:
+            dull = rng.integers(0, 256, (9, 11, 3), dtype=np.uint8)
+            dull[..., ch] = rng.integers(0, floor, (9, 11))
+            images.append(dull)
+            one = dull.copy()  # and one pixel inside the first colour's box
+            one[4, 5] = [(lo + hi) // 2 for lo, hi in zip(colours[0].hsv_lo, colours[0].hsv_hi)]
+            images.append(one)
+    for c in colours:
+        mid = [(lo + hi) // 2 for lo, hi in zip(c.hsv_lo, c.hsv_hi)]
+        for ch in range(3):
+            img = np.tile(np.array(mid, np.uint8), (256, 2, 1))
+            img[:, 0, ch] = np.arange(256)
+            img[:, 1, ch] = np.arange(256)
+            img[:, 1, (ch + 1) % 3] = rng.integers(0, 256, 256)
+            images.append(img)
+    for img in images:
+        got = pm.masks(img)
+        assert len(got) == len(colours)
+        for c, m in zip(colours, got):
+            want = c.mask(img)
+            assert m.dtype == want.dtype and m.shape == want.shape
+            assert m.tobytes() == want.tobytes()
+
+
+def test_extractor_masks_are_each_colours_opened_inrange() -> None:
+    """Nine colours (no limit on their number), one blob: each mask is that colour's own
+    ``inRange`` opened, and only colour c1's holds the blob."""
+    many = tuple(ColourRange(f"c{k}", (k * 20, 100, 50), (k * 20 + 10, 255, 255))
+                 for k in range(9))
+    img = np.zeros((MODEL.height_px, MODEL.width_px, 3), np.uint8)
+    img[100:220, 300:330] = (0, 200, 255)  # orange-yellow: hue 23, in c1's box (20..30)
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    masks = BlobExtractor(MODEL, BlobSettings(colours=many)).masks(img)
+    assert list(masks) == [c.name for c in many]
+    assert {k for k, m in masks.items() if m.any()} == {"c1"}
+    assert int(masks["c1"].sum()) // 255 == 120 * 30
+    for c in many:
+        assert masks[c.name].tobytes() == cv2.morphologyEx(
+            c.mask(hsv), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).tobytes()
