@@ -316,6 +316,8 @@ def _gauss_newton(
     jac_buf = np.empty((m, 8, _jacobian_columns()))
     proj = proj_buf.reshape(m, 8)
     J = np.empty((m, 8, 6))
+    Jt = J.transpose(0, 2, 1)  # (a view: J^T of every pose as J is overwritten)
+    jac6 = jac_buf[:, :, :6]
     # per pose: its rvec and tvec (views of poses, updated in place) and its outputs
     views = [(poses[k, :3], poses[k, 3:], proj_buf[k], jac_buf[k]) for k in range(m)]
     for it in range(GN_STEPS + 1):
@@ -325,8 +327,8 @@ def _gauss_newton(
                 pk[...] = np.asarray(p).reshape(pk.shape)
             if jac is not jk:
                 jk[...] = jac
-        J[...] = jac_buf[:, :, :6]
-        JtW = np.swapaxes(J, 1, 2) @ W
+        J[...] = jac6
+        JtW = Jt @ W
         info = JtW @ J
         r = target - proj
         if it == GN_STEPS:
@@ -386,8 +388,7 @@ def estimate_marker_poses(
     n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
     obj = _object_points(side_m)
     owner: list[int] = []
-    r_starts: list[np.ndarray] = []
-    t_starts: list[np.ndarray] = []
+    starts_rt: list[np.ndarray] = []  # each pose's rvec, then its tvec, (3, 1) each
     for i in range(N):
         try:
             count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
@@ -396,71 +397,88 @@ def estimate_marker_poses(
             continue
         count = int(count)
         owner += [i] * count
-        r_starts += rvecs[:count]
-        t_starts += tvecs[:count]
+        for k in range(count):
+            starts_rt += (rvecs[k], tvecs[k])
     if not owner:
         return out
-    starts = np.concatenate([np.array(r_starts, dtype=np.float64).reshape(-1, 3),
-                             np.array(t_starts, dtype=np.float64).reshape(-1, 3)], axis=1)
+    # (3, 2 M) columns rvec, tvec of each pose -> (M, 6) rows (rvec, tvec): the same values
+    starts = np.concatenate(starts_rt, axis=1, dtype=np.float64).T.reshape(-1, 6)
     # weights: the inverse covariance of the normalised corners, per unit sigma^2:
     # cov_n = A^-1 S A^-T with A block-diagonal (A_i = d px / d normalised), so W = A^T S^-1 A
     A = camera.pixel_jacobian(n.reshape(-1, 2)).reshape(N, 4, 2, 2)
     Ab = np.zeros((N, 8, 8))
     Ab[:, _BLOCK_ROW, _BLOCK_COL] = A.reshape(N, 16)
-    usable = np.ones(N, dtype=bool)
+    Abt = Ab.transpose(0, 2, 1)
+    usable = None  # all
     if corner_structures is None:
-        W = np.swapaxes(Ab, 1, 2) @ Ab
+        W = Abt @ Ab
     else:
         S = np.asarray(corner_structures, dtype=np.float64).reshape(N, 8, 8)
         try:
             S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             S_inv = np.zeros_like(S)
+            usable = np.ones(N, dtype=bool)
             for i in range(N):
                 try:
                     S_inv[i] = np.linalg.inv(S[i])
                 except np.linalg.LinAlgError:
                     usable[i] = False
-        W = np.swapaxes(Ab, 1, 2) @ S_inv @ Ab
+        W = Abt @ S_inv @ Ab
     own = np.array(owner)
-    keep = usable[own]
-    own = own[keep]
-    if own.size == 0:
-        return out
-    poses, info, cost, proj, ok = _gauss_newton(obj, n.reshape(N, 8)[own], W[own],
-                                                starts[keep])
+    n_flat = n.reshape(N, 8)
+    if usable is None:
+        targets, weights = n_flat[own], W[own]
+    else:
+        keep = usable[own]
+        own = own[keep]
+        if own.size == 0:
+            return out
+        starts = starts[keep]
+        targets, weights = n_flat[own], W[own]
+    poses, info, cost, proj, ok = _gauss_newton(obj, targets, weights, starts)
     ok &= poses[:, 5] > 0
     # per marker its fits, the better (lower cost) first
     fits: list[list[int]] = [[] for _ in range(N)]
     for f, i in zip(np.nonzero(ok)[0].tolist(), own[ok].tolist()):
         fits[i].append(f)
-    cost_of = cost.tolist().__getitem__
-    orders = [sorted(f, key=cost_of) for f in fits]
-    best = np.array([o[0] for o in orders if o], dtype=np.int64)
-    if best.size == 0:
+    cost_l = cost.tolist()
+    orders = [sorted(f, key=cost_l.__getitem__) for f in fits]
+    best_l = [o[0] for o in orders if o]
+    if not best_l:
         return out
+    best = np.array(best_l, dtype=np.int64)
     info_b = info[best] / corner_sigma_px**2
     eig = np.linalg.eigvalsh(info_b)
     good = np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] * 1e-14)
-    cov = np.full_like(info_b, np.nan)
-    if good.any():
-        inv = np.linalg.inv(info_b[good])
-        cov[good] = 0.5 * (inv + np.swapaxes(inv, 1, 2))
+    good_l = good.tolist()
+    if all(good_l):  # (the same inverse as of the selection below, without the copies)
+        inv = np.linalg.inv(info_b)
+        cov = 0.5 * (inv + inv.transpose(0, 2, 1))
+    else:
+        cov = np.full_like(info_b, np.nan)
+        if any(good_l):
+            inv = np.linalg.inv(info_b[good])
+            cov[good] = 0.5 * (inv + np.swapaxes(inv, 1, 2))
     who = own[best]
     reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
     rms = np.sqrt((reproj * reproj).sum(axis=2).sum(axis=1) * 0.25)  # RMS of the 4
     rms_l = rms.tolist()
-    for b, (i, g) in enumerate(zip(who.tolist(), good.tolist())):
+    for b, (i, g) in enumerate(zip(who.tolist(), good_l)):
         if not g:
             continue
         order = orders[i]
         pose = poses[order[0]]
         alt_r = alt_t = None
         p_alt = 0.0
-        if len(order) > 1 and np.linalg.norm(poses[order[1]] - pose) > 1e-6:
-            d_chi2 = (cost[order[1]] - cost[order[0]]) / corner_sigma_px**2
-            p_alt = 1.0 / (1.0 + math.exp(min(0.5 * d_chi2, 700.0)))
-            alt_r, alt_t = poses[order[1], :3].copy(), poses[order[1], 3:].copy()
+        if len(order) > 1:
+            alt = poses[order[1]]
+            d = alt - pose
+            # (np.linalg.norm of a vector: the square root of its dot product with itself)
+            if math.sqrt(d.dot(d)) > 1e-6:
+                d_chi2 = (cost_l[order[1]] - cost_l[order[0]]) / corner_sigma_px**2
+                p_alt = 1.0 / (1.0 + math.exp(min(0.5 * d_chi2, 700.0)))
+                alt_r, alt_t = alt[:3].copy(), alt[3:].copy()
         out[i] = MarkerPose(pose[:3].copy(), pose[3:].copy(), cov[b], rms_l[b],
                             alt_r, alt_t, p_alt)
     return out
@@ -471,6 +489,23 @@ _BLOCK_ROW = np.array([2 * i + a for i in range(4) for a in range(2) for _ in ra
 _BLOCK_COL = np.array([2 * i + b for i in range(4) for _ in range(2) for b in range(2)])
 
 
+#: G (3, 6) of :func:`landmark_point` before its rotation columns: [0 | I]
+_G_TVEC = np.concatenate([np.zeros((3, 3)), np.eye(3)], axis=1)
+
+
+def _offset_vector(axis_offset_m: float) -> np.ndarray:
+    """(0, 0, -axis_offset_m): the landmark point in the marker frame (read-only: shared; made
+    once per offset, told apart by its bits: -0.0 is not 0.0 here)."""
+    return _offset_vector_of(float(axis_offset_m).hex())
+
+
+@functools.lru_cache(maxsize=8)
+def _offset_vector_of(bits: str) -> np.ndarray:
+    o = np.array([0.0, 0.0, -float.fromhex(bits)])
+    o.flags.writeable = False
+    return o
+
+
 def landmark_point(
     pose: MarkerPose, axis_offset_m: float, *, include_ambiguity: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -479,10 +514,9 @@ def landmark_point(
     uncertainty), plus ``p * d d^T`` where d is the point of IPPE's other pose minus this one
     and p its probability (``include_ambiguity``)."""
     R, dR = cv2.Rodrigues(pose.rvec)  # dR: (3, 9), d(R row-major) / d(rvec)
-    o = np.array([0.0, 0.0, -axis_offset_m])
+    o = _offset_vector(axis_offset_m)
     point = pose.tvec + R @ o
-    G = np.zeros((3, 6))
-    G[:, 3:] = _EYE3
+    G = _G_TVEC.copy()  # d point / d tvec: the identity
     if axis_offset_m:  # column k: d(R o)/d rvec_k, the three at once
         G[:, :3] = (dR.reshape(3, 3, 3) @ o).T
     cov = G @ pose.cov_pose @ G.T

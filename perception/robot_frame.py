@@ -139,34 +139,54 @@ def to_robot_frame(
         dRy = -np.array([[-s, 0.0, c], [0.0, 0.0, 0.0], [-c, 0.0, -s]])
         dR_tilt = rot_z(yaw) @ dRy @ OPTICAL_TO_HEAD
     t = mount.translation_m
-    out: list[RobotObservation] = []
-    RT = R.T
-    for det in detections:
-        pc = np.asarray(det.point_cam_m, dtype=np.float64)
-        if not all(map(math.isfinite, pc.tolist())):
-            continue
-        p_head = R @ pc  # relative to the mount point
-        p = t + p_head
-        x, y = p[:2].tolist()
+    # the detections kept (a finite point), their points (n, 3) and covariances (n, 3, 3); the
+    # steps below are the per-detection ones (tests/perception's reference) on stacks: numpy's
+    # matmul multiplies each matrix of a stack as it multiplies a lone one (the same routine
+    # with the same strides), the elementwise steps are the same operations
+    kept = [d for d in detections
+            if all(map(math.isfinite, np.asarray(d.point_cam_m, dtype=np.float64).tolist()))]
+    if not kept:
+        return []
+    pc = np.array([np.asarray(d.point_cam_m, dtype=np.float64) for d in kept])[:, :, None]
+    p_head = R @ pc  # (n, 3, 1) relative to the mount point
+    p = t + p_head[:, :, 0]
+    xs: list[float] = []
+    ys: list[float] = []
+    rngs: list[float] = []
+    rows: list[list[list[float]]] = []
+    idx: list[int] = []
+    for k, (x, y, _) in enumerate(p.tolist()):
         rng = math.hypot(x, y)
         if rng < 1e-3:
             continue
-        Jp = np.array([[x / rng, y / rng, 0.0], [-y / rng**2, x / rng**2, 0.0]])
-        cov = Jp @ R @ det.cov_cam_m2 @ RT @ Jp.T
-        if pan_std_rad:
-            hx, hy = p_head[:2].tolist()
-            g = Jp @ np.array([-hy, hx, 0.0])  # e_z x p_head
-            cov = cov + g[:, None] * g * pan_std_rad**2  # (the outer product g g^T)
-        if dR_tilt is not None:
-            g = Jp @ (dR_tilt @ pc)
-            cov = cov + g[:, None] * g * tilt_std_rad**2
-        out.append(
-            RobotObservation(
-                rng, math.atan2(y, x), 0.5 * (cov + cov.T), p, det.label, det.true_id,
-                det.kind, det,
-            )
-        )
-    return out
+        idx.append(k)
+        xs.append(x)
+        ys.append(y)
+        rngs.append(rng)
+        rows.append([[x / rng, y / rng, 0.0], [-y / rng**2, x / rng**2, 0.0]])
+    if not idx:
+        return []
+    if len(idx) < len(kept):
+        kept = [kept[k] for k in idx]
+        pc, p_head, p = pc[idx], p_head[idx], p[idx]
+    Jp = np.array(rows)  # (n, 2, 3)
+    C = np.array([d.cov_cam_m2 for d in kept], dtype=np.float64)
+    cov = Jp @ R @ C @ R.T @ Jp.transpose(0, 2, 1)
+    if pan_std_rad:
+        dp = np.zeros((len(kept), 3, 1))  # e_z x p_head
+        dp[:, 0] = -p_head[:, 1]
+        dp[:, 1] = p_head[:, 0]
+        g = (Jp @ dp)[:, :, 0]
+        cov = cov + g[:, :, None] * g[:, None, :] * pan_std_rad**2  # (the outer products)
+    if dR_tilt is not None:
+        g = (Jp @ (dR_tilt @ pc))[:, :, 0]
+        cov = cov + g[:, :, None] * g[:, None, :] * tilt_std_rad**2
+    sym = 0.5 * (cov + cov.transpose(0, 2, 1))
+    return [
+        RobotObservation(rng, math.atan2(y, x), sym[k], p[k], det.label, det.true_id, det.kind,
+                         det)
+        for k, (det, x, y, rng) in enumerate(zip(kept, xs, ys, rngs))
+    ]
 
 
 def to_scan(observations: Sequence[RobotObservation], stamp_ns: int) -> Any:
