@@ -358,11 +358,12 @@ class BlobExtractor:
         var_yt = (inv[0] @ inv[0].T)[1, 1] * s.edge_sigma_px**2
         var_yb = (inv[1] @ inv[1].T)[1, 1] * s.edge_sigma_px**2
         cov = J @ np.diag([var_xc, var_yt, var_yb]) @ J.T
-        ray = point / np.linalg.norm(point)
+        # (np.linalg.norm of a vector: the square root of its dot product with itself)
+        ray = point / math.sqrt(point.dot(point))
         if s.axis_offset_m:
             point = point + s.axis_offset_m * ray
         if s.range_sigma_frac:
-            cov = cov + (s.range_sigma_frac * float(np.linalg.norm(point))) ** 2 * np.outer(
+            cov = cov + (s.range_sigma_frac * math.sqrt(point.dot(point))) ** 2 * np.outer(
                 ray, ray)
         det = Detection("blob", name, None, point, cov, box, float(h), confidence=fill)
         W, H = cam.width_px, cam.height_px

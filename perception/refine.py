@@ -224,7 +224,8 @@ def _tls_t(
     (...,) of ``normal . x = c``. The centre's sums run point after point (as numpy sums a
     point-major (..., K, 2) array over its points), the moments' pairwise (as it sums a row)."""
     wf = w.astype(np.float64)[..., None, :]
-    centre = np.cumsum(p * wf, axis=-1)[..., -1] / np.maximum(counts, 1)[..., None]
+    # (np.cumsum is add.accumulate; called directly, without cumsum's Python wrappers)
+    centre = np.add.accumulate(p * wf, axis=-1)[..., -1] / np.maximum(counts, 1)[..., None]
     dd = (p - centre[..., None]) * wf
     mom = np.empty(dd.shape[:-2] + (3, dd.shape[-1]))
     np.multiply(dd, dd, out=mom[..., :2, :])
@@ -242,7 +243,7 @@ def _fit_lines(
     """Per edge: the line, refitted once without the outliers (residual > max(3 MAD,
     0.3 px)); ``ok`` False when fewer than 4 points remain or the inliers' RMS distance
     exceeds 0.5 px. Points ``p`` (..., K, 2)."""
-    return _fit_lines_t(np.swapaxes(p, -1, -2), valid, px_per_unit, valid.sum(axis=-1))
+    return _fit_lines_t(p.swapaxes(-1, -2), valid, px_per_unit, valid.sum(axis=-1))
 
 
 def _fit_lines_t(

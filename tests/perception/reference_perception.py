@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -447,3 +448,48 @@ def to_robot_frame(
             )
         )
     return out
+
+
+def blob_point(
+    settings: Any, pts: np.ndarray, w: int, h: int, cam: CameraModel, height_m: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The point and covariance of ``BlobExtractor._blob`` at a9d3323 (np.linalg.norm of the
+    point), from the contour points (k, 2) and box size: None where it is degenerate."""
+    from perception.blobs import EDGE_OFFSET_PX
+
+    s = settings
+    y_top = float(pts[:, 1].min()) - EDGE_OFFSET_PX
+    y_bot = float(pts[:, 1].max()) + EDGE_OFFSET_PX
+    m = cv2.moments(pts.astype(np.int32).reshape(-1, 1, 2))
+    x0 = int(pts[:, 0].min())
+    x_c = m["m10"] / m["m00"] if m["m00"] > 0 else x0 + (w - 1) / 2.0
+    px = np.array([[x_c, y_top], [x_c, y_bot], [x_c, 0.5 * (y_top + y_bot)]])
+    n = cam.normalize(px)
+    yt, yb = n[0, 1], n[1, 1]
+    xc = n[2, 0]
+    h_n = yb - yt
+    if not h_n > 0:
+        return None
+    Z = height_m / h_n
+    ym = 0.5 * (yt + yb)
+    point = np.array([xc * Z, ym * Z, Z])
+    dZ_dyt, dZ_dyb = Z / h_n, -Z / h_n
+    J = np.array(
+        [
+            [Z, xc * dZ_dyt, xc * dZ_dyb],
+            [0.0, 0.5 * Z + ym * dZ_dyt, 0.5 * Z + ym * dZ_dyb],
+            [0.0, dZ_dyt, dZ_dyb],
+        ]
+    )
+    inv = np.linalg.inv(cam.pixel_jacobian(n))
+    var_xc = (inv[2] @ inv[2].T)[0, 0] * s.edge_sigma_px**2
+    var_yt = (inv[0] @ inv[0].T)[1, 1] * s.edge_sigma_px**2
+    var_yb = (inv[1] @ inv[1].T)[1, 1] * s.edge_sigma_px**2
+    cov = J @ np.diag([var_xc, var_yt, var_yb]) @ J.T
+    ray = point / np.linalg.norm(point)
+    if s.axis_offset_m:
+        point = point + s.axis_offset_m * ray
+    if s.range_sigma_frac:
+        cov = cov + (s.range_sigma_frac * float(np.linalg.norm(point))) ** 2 * np.outer(
+            ray, ray)
+    return point, cov

@@ -221,3 +221,57 @@ def test_range_is_the_detections(point: tuple) -> None:
 
     p = np.array(point)
     assert _same(_range(p), polar_camera(p)[0])
+
+
+@given(st.integers(0, 2**31 - 1), st.sampled_from(sorted(LENSES)),
+       st.sampled_from([0.0, 0.12]), st.sampled_from([0.0, 0.01, 0.05]))
+@settings(max_examples=200, deadline=None)
+def test_blob_point_equals_the_reference(seed: int, lens: str, offset: float,
+                                         range_frac: float) -> None:
+    """BlobExtractor._blob's point and covariance (the point's norm as sqrt(p . p)) equal the
+    reference's (np.linalg.norm) on random upright boxes, with and without the axis offset
+    and the range floor."""
+    from perception.blobs import BlobExtractor, BlobSettings
+
+    rng = np.random.default_rng(seed)
+    cam = LENSES[lens]
+    s = BlobSettings(axis_offset_m=offset, range_sigma_frac=range_frac)
+    ex = BlobExtractor(cam, s)
+    x0, y0 = int(rng.integers(0, W - 30)), int(rng.integers(0, H - 60))
+    w, h = int(rng.integers(1, 30)), int(rng.integers(1, 60))
+    cnt = np.array([[x0, y0], [x0 + w - 1, y0], [x0 + w - 1, y0 + h - 1], [x0, y0 + h - 1]],
+                   np.int32).reshape(-1, 1, 2)
+    height = float(rng.uniform(0.3, 2.0))
+    det, reason = ex._blob(cnt, float(cv2.contourArea(cnt)), "yellow", height, cam)
+    want = ref.blob_point(s, cnt.reshape(-1, 2).astype(np.float64), w, h, cam, height)
+    if want is None:
+        assert reason == "degenerate"
+        return
+    assert reason != "degenerate"
+    assert _same(det.point_cam_m, want[0]) and _same(det.cov_cam_m2, want[1])
+
+
+def _square_corners(cam: CameraModel, x: float, z: float, side: float) -> np.ndarray:
+    h = side / 2
+    pts = np.array([[x - h, -h, z], [x + h, -h, z + 0.01], [x + h, h, z], [x - h, h, z - 0.01]])
+    return cam.project(pts)
+
+
+@pytest.mark.parametrize("lens", sorted(LENSES))
+def test_poses_with_a_singular_structure_or_a_degenerate_marker(lens: str) -> None:
+    """The branches the scenes seldom reach, against the reference: a marker whose corner
+    structure is singular (left out of the fit), a marker of corners 1e-9 px apart (its
+    information matrix is not well conditioned), both beside a good marker."""
+    cam = LENSES[lens]
+    good = _square_corners(cam, -0.3, 2.0, 0.3)
+    tiny = _square_corners(cam, 0.3, 2.0, 1e-12)
+    for corners, structures, posed in (
+        (np.stack([good, good + 3.0]), np.stack([np.zeros((8, 8)), np.eye(8)]), [1]),
+        (np.stack([good, tiny]), None, [0]),
+        (np.stack([tiny, good, good + 2.0]), np.stack([np.eye(8)] * 3), [1, 2]),
+    ):
+        got = estimate_marker_poses(corners, cam, 0.3, 0.3, structures)
+        want = ref.estimate_marker_poses(corners, cam, 0.3, 0.3, structures)
+        assert len(got) == len(want)
+        assert all(_same_pose(a, b) for a, b in zip(got, want))
+        assert [i for i, p in enumerate(got) if p is not None] == posed
