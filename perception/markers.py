@@ -32,7 +32,11 @@ from perception._frames import check_frame, to_gray
 from perception.camera import CameraModel, _open_storage
 from perception.detection import Detection, Extraction, GatedDetection
 from perception.errors import DetectorConfigError
-from perception.refine import line_corner_covariances, refine_corners_lines
+from perception.refine import (
+    line_corner_covariances,
+    line_corner_covariances_and_sides,
+    refine_corners_lines,
+)
 
 #: corner refinement names -> OpenCV's enum
 REFINEMENTS: dict[str, int] = {
@@ -405,13 +409,18 @@ def estimate_marker_poses(
     starts = np.concatenate(starts_rt, axis=1, dtype=np.float64).T.reshape(-1, 6)
     # weights: the inverse covariance of the normalised corners, per unit sigma^2:
     # cov_n = A^-1 S A^-T with A block-diagonal (A_i = d px / d normalised), so W = A^T S^-1 A
-    A = camera.pixel_jacobian(n.reshape(-1, 2)).reshape(N, 4, 2, 2)
-    Ab = np.zeros((N, 8, 8))
-    Ab[:, _BLOCK_ROW, _BLOCK_COL] = A.reshape(N, 16)
-    Abt = Ab.transpose(0, 2, 1)
+    Ab: np.ndarray
+    if camera.is_pinhole:  # the same A at every corner: one (8, 8) for all (broadcast)
+        Ab = _pinhole_lens_block(camera.fx, camera.fy)
+        Abt = Ab.T
+    else:
+        A = camera.pixel_jacobian(n.reshape(-1, 2)).reshape(N, 4, 2, 2)
+        Ab = np.zeros((N, 8, 8))
+        Ab[:, _BLOCK_ROW, _BLOCK_COL] = A.reshape(N, 16)
+        Abt = Ab.transpose(0, 2, 1)
     usable = None  # all
     if corner_structures is None:
-        W = Abt @ Ab
+        W = np.broadcast_to(Abt @ Ab, (N, 8, 8))
     else:
         S = np.asarray(corner_structures, dtype=np.float64).reshape(N, 8, 8)
         try:
@@ -461,7 +470,10 @@ def estimate_marker_poses(
             inv = np.linalg.inv(info_b[good])
             cov[good] = 0.5 * (inv + np.swapaxes(inv, 1, 2))
     who = own[best]
-    reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
+    if camera.is_pinhole:  # (CameraModel.project_normalized's pinhole map, without reshapes)
+        reproj = proj[best] * camera._f + camera._c - c[who]
+    else:
+        reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
     rms = np.sqrt((reproj * reproj).sum(axis=2).sum(axis=1) * 0.25)  # RMS of the 4
     rms_l = rms.tolist()
     for b, (i, g) in enumerate(zip(who.tolist(), good_l)):
@@ -487,6 +499,16 @@ def estimate_marker_poses(
 #: the 2x2 blocks of the 8x8 block-diagonal lens Jacobian: (row, col) of A[i, a, b]
 _BLOCK_ROW = np.array([2 * i + a for i in range(4) for a in range(2) for _ in range(2)])
 _BLOCK_COL = np.array([2 * i + b for i in range(4) for _ in range(2) for b in range(2)])
+
+
+@functools.lru_cache(maxsize=16)
+def _pinhole_lens_block(fx: float, fy: float) -> np.ndarray:
+    """The 8x8 block-diagonal lens Jacobian of a pinhole (diag(fx, fy) at each corner, as
+    :meth:`CameraModel.pixel_jacobian` gives it; read-only: shared)."""
+    Ab = np.zeros((8, 8))
+    Ab[_BLOCK_ROW, _BLOCK_COL] = np.tile([fx, 0.0, 0.0, fy], 4)
+    Ab.flags.writeable = False
+    return Ab
 
 
 #: G (3, 6) of :func:`landmark_point` before its rotation columns: [0 | I]
@@ -625,13 +647,15 @@ class MarkerExtractor:
             rejected += n_rej
             if not len(ids):
                 continue
-            sides = np.sqrt(((corners - corners[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
-            structures = None  # iid corners (identity) where the lines did not refine them
-            if refined.all():
-                structures = line_corner_covariances(corners)
-            elif refined.any():
-                structures = np.tile(np.eye(8), (len(ids), 1, 1))
-                structures[refined] = line_corner_covariances(corners[refined])
+            if refined.all():  # (the structures' side lengths are the same numbers)
+                structures, lengths = line_corner_covariances_and_sides(corners)
+                sides = lengths.mean(axis=1)
+            else:
+                sides = np.sqrt(((corners - corners[:, _NEXT]) ** 2).sum(axis=2)).mean(axis=1)
+                structures = None  # iid corners (identity) where the lines did not refine them
+                if refined.any():
+                    structures = np.tile(np.eye(8), (len(ids), 1, 1))
+                    structures[refined] = line_corner_covariances(corners[refined])
             poses = estimate_marker_poses(corners, cam, s.marker_side_m, s.corner_sigma_px,
                                           structures)
             for c, marker_id, cf, side, pose in zip(corners, ids, conf, sides, poses):

@@ -292,6 +292,12 @@ _M_E2 = np.array([16 * i + 8 * a + i for i in range(4) for a in range(2)])
 
 def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
     """:func:`line_corner_covariance` of N markers (N, 4, 2) at once: (N, 8, 8)."""
+    return line_corner_covariances_and_sides(corners_px)[0]
+
+
+def line_corner_covariances_and_sides(corners_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`line_corner_covariances` (N, 8, 8) and the side lengths (N, 4) it computes on the
+    way (side i from corner i to corner i + 1, px)."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
     n = c.shape[0]
     d = c[:, _NEXT] - c
@@ -314,4 +320,4 @@ def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
     Mf = M.reshape(n, 8, 8)
     var = np.concatenate([np.full((n, 4), 1.0 / PROFILES), 1.0 / (length**2 * _SXX_T)], axis=1)
     cov = (Mf * var[:, None, :]) @ np.swapaxes(Mf, 1, 2)
-    return cov / np.trace(cov, axis1=1, axis2=2)[:, None, None] * 8.0
+    return cov / np.trace(cov, axis1=1, axis2=2)[:, None, None] * 8.0, length

@@ -275,3 +275,18 @@ def test_poses_with_a_singular_structure_or_a_degenerate_marker(lens: str) -> No
         assert len(got) == len(want)
         assert all(_same_pose(a, b) for a, b in zip(got, want))
         assert [i for i, p in enumerate(got) if p is not None] == posed
+
+
+@given(st.lists(st.tuples(finite, finite), min_size=4, max_size=4), st.integers(1, 4),
+       st.integers(0, 2**31 - 1))
+def test_structure_sides_are_the_extractors_sides(quad: list, n: int, seed: int) -> None:
+    """The side lengths line_corner_covariances_and_sides returns are the numbers the
+    extractor's own side formula gives (its mean is Detection.size_px), bit for bit."""
+    from perception.markers import _NEXT
+
+    rng = np.random.default_rng(seed)
+    c = np.array(quad, dtype=np.float64)[None] + rng.normal(0, 5, (n, 4, 2))
+    cov, sides = refine.line_corner_covariances_and_sides(c)
+    want = np.sqrt(((c - c[:, _NEXT]) ** 2).sum(axis=2))
+    assert _same(sides, want) and _same(sides.mean(axis=1), want.mean(axis=1))
+    assert _same(cov, ref.line_corner_covariances(c))
