@@ -515,19 +515,6 @@ def _pinhole_lens_block(fx: float, fy: float) -> np.ndarray:
 _G_TVEC = np.concatenate([np.zeros((3, 3)), np.eye(3)], axis=1)
 
 
-def _offset_vector(axis_offset_m: float) -> np.ndarray:
-    """(0, 0, -axis_offset_m): the landmark point in the marker frame (read-only: shared; made
-    once per offset, told apart by its bits: -0.0 is not 0.0 here)."""
-    return _offset_vector_of(float(axis_offset_m).hex())
-
-
-@functools.lru_cache(maxsize=8)
-def _offset_vector_of(bits: str) -> np.ndarray:
-    o = np.array([0.0, 0.0, -float.fromhex(bits)])
-    o.flags.writeable = False
-    return o
-
-
 def landmark_point(
     pose: MarkerPose, axis_offset_m: float, *, include_ambiguity: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -536,7 +523,7 @@ def landmark_point(
     uncertainty), plus ``p * d d^T`` where d is the point of IPPE's other pose minus this one
     and p its probability (``include_ambiguity``)."""
     R, dR = cv2.Rodrigues(pose.rvec)  # dR: (3, 9), d(R row-major) / d(rvec)
-    o = _offset_vector(axis_offset_m)
+    o = np.array([0.0, 0.0, -axis_offset_m])
     point = pose.tvec + R @ o
     G = _G_TVEC.copy()  # d point / d tvec: the identity
     if axis_offset_m:  # column k: d(R o)/d rvec_k, the three at once

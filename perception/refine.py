@@ -288,6 +288,8 @@ def line_corner_covariance(corners_px: np.ndarray) -> np.ndarray:
 #: the flat (8 x 8) index of row 2 i + a, column PREV[i] (edge e1 of corner i) and column i
 _M_E1 = np.array([16 * i + 8 * a + int(_PREV[i]) for i in range(4) for a in range(2)])
 _M_E2 = np.array([16 * i + 8 * a + i for i in range(4) for a in range(2)])
+_M_E1_4 = _M_E1 + 4  # (the same rows, the edges' angle columns)
+_M_E2_4 = _M_E2 + 4
 
 
 def line_corner_covariances(corners_px: np.ndarray) -> np.ndarray:
@@ -314,10 +316,11 @@ def line_corner_covariances_and_sides(corners_px: np.ndarray) -> tuple[np.ndarra
     # M (N, 8, 8) flat: row 2 i + a, columns e1, 4 + e1 (from g0) and i, 4 + i (from g1)
     M = np.zeros((n, 64))
     M[:, _M_E1] = g0.reshape(n, 8)
-    M[:, _M_E1 + 4] = (g0 * (0.5 * length[:, _PREV])[..., None]).reshape(n, 8)
-    M[:, _M_E2] += g1.reshape(n, 8)  # (+=: 0 + x, as -0.0 becomes 0.0)
-    M[:, _M_E2 + 4] += (g1 * (-0.5 * length)[..., None]).reshape(n, 8)
+    M[:, _M_E1_4] = (g0 * (0.5 * length[:, _PREV])[..., None]).reshape(n, 8)
+    # (the E2 entries are still 0 here: 0 + x, as the reference's +=, where -0.0 becomes 0.0)
+    M[:, _M_E2] = g1.reshape(n, 8) + 0.0
+    M[:, _M_E2_4] = (g1 * (-0.5 * length)[..., None]).reshape(n, 8) + 0.0
     Mf = M.reshape(n, 8, 8)
     var = np.concatenate([np.full((n, 4), 1.0 / PROFILES), 1.0 / (length**2 * _SXX_T)], axis=1)
-    cov = (Mf * var[:, None, :]) @ np.swapaxes(Mf, 1, 2)
-    return cov / np.trace(cov, axis1=1, axis2=2)[:, None, None] * 8.0, length
+    cov = (Mf * var[:, None, :]) @ Mf.transpose(0, 2, 1)
+    return cov / cov.trace(axis1=1, axis2=2)[:, None, None] * 8.0, length

@@ -290,3 +290,17 @@ def test_structure_sides_are_the_extractors_sides(quad: list, n: int, seed: int)
     want = np.sqrt(((c - c[:, _NEXT]) ** 2).sum(axis=2))
     assert _same(sides, want) and _same(sides.mean(axis=1), want.mean(axis=1))
     assert _same(cov, ref.line_corner_covariances(c))
+
+
+def test_structures_of_axis_aligned_squares_keep_the_references_zeros() -> None:
+    """Squares with edges along the axes, in all four turns and mirrored (exact zeros of both
+    signs in the corners' intersection coefficients): the structures equal the reference's
+    bytes; the entries written from edge e1 and from edge e2 are disjoint (so writing 0 + x
+    is the reference's +=)."""
+    sq = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    quads = [np.roll(sq, k, axis=0) * [sx, 1.0] + [40.0, 30.0]
+             for k in range(4) for sx in (1.0, -1.0)]
+    c = np.stack(quads)
+    assert _same(refine.line_corner_covariances(c), ref.line_corner_covariances(c))
+    e1 = set(refine._M_E1.tolist() + refine._M_E1_4.tolist())
+    assert not e1 & set(refine._M_E2.tolist() + refine._M_E2_4.tolist())
