@@ -56,6 +56,8 @@ _TU1 = np.column_stack([np.tile(_T, SAMPLES), np.repeat(_U, PROFILES),
 _BY_DIST = np.argsort(_DIST, kind="stable")
 _RANK_COL = np.argsort(_BY_DIST, kind="stable")[:, None]
 _J_OF_RANK = np.append(_BY_DIST, 0)
+#: the (lower) median's place among c sorted values: max(c - 1, 0) // 2, for c = 0 .. K
+_MEDIAN_AT = np.maximum(np.arange(PROFILES + 1) - 1, 0) // 2
 
 
 def refine_corners_lines(
@@ -104,7 +106,11 @@ def _refine_once(
     edge = c[:, _NEXT] - c  # (N, 4, 2): from corner i to corner i + 1
     length = np.sqrt((edge * edge).sum(axis=2))  # (N, 4)
     module = length.sum(axis=1) * (0.25 / modules)  # (N,): the mean side / modules
-    ok = (module >= 1.2) & (length >= 4.0).all(axis=1)
+    # the checks, gathered per edge and reduced once after the fit: a marker is refined when
+    # its module is >= 1.2 px and every edge is >= 4 px long, has >= 4 crossings, a fit and
+    # an intersection with the next
+    module_ok = module >= 1.2
+    edge_ok = length >= 4.0
     d = edge / np.maximum(length, 1e-9)[:, :, None]
     out = d[..., ::-1] * _FLIP  # outward normal (dy, -dx) (clockwise, y down)
     half = np.minimum(np.maximum(0.7 * module, 1.5), 4.0)  # (N,)
@@ -145,24 +151,26 @@ def _refine_once(
     cross = ((_U[j] + frac * _DU).reshape(n, 4, PROFILES)
              * half[:, None, None])  # (N, 4, K) px along the outward normal
     valid = valid.reshape(n, 4, PROFILES)
-    counts = valid.sum(axis=2)  # (N, 4)
-    ok &= (counts >= 4).all(axis=1)
+    counts = valid.sum(axis=2)  # (N, 4) (>= 4 for a fit: _fit_lines_t's ok says so too)
     edge_px = base + cross[:, :, None, :] * out[..., None]  # (N, 4, 2, K)
-    all_ok = bool(ok.all())
-    use = valid if all_ok else valid & ok[:, None, None]
     if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
         # CameraModel.normalize's pinhole branch, the same operations on every point
         norm_pts = (edge_px - camera._c[:, None]) / camera._f[:, None]
-    else:  # only the used points through the lens's iteration
+        # every marker's edges are fitted: each edge's fit is its own (the same numbers as
+        # with a failed marker's edges left out), a failed marker's are not used
+        use = valid
+    else:  # only the used points of the markers not failed yet through the lens's iteration
+        pre = module_ok & (edge_ok & (counts >= 4)).all(axis=1)
+        use = valid if pre.all() else valid & pre[:, None, None]
         norm_pts = np.zeros((n, 4, 2, PROFILES))
         if use.any():
             np.swapaxes(norm_pts, 2, 3)[use] = camera.normalize(
                 np.swapaxes(edge_px, 2, 3)[use])
-    if not all_ok:
-        counts = use.sum(axis=2)
+        if use is not valid:
+            counts = use.sum(axis=2)  # (0 for the failed: no fit)
     normal, offset, fit_ok = _fit_lines_t(norm_pts, use, 0.5 * (camera.fx + camera.fy),
                                           counts)
-    ok &= fit_ok.all(axis=1)
+    edge_ok &= fit_ok
     # corner i joins edge i-1 (ending there) and edge i (starting there)
     nx, ny = normal[..., 0], normal[..., 1]
     n1 = normal[:, _PREV]
@@ -170,7 +178,8 @@ def _refine_once(
     c1 = offset[:, _PREV]
     det = n1x * ny - n1y * nx  # (N, 4)
     apart = np.abs(det) > 1e-6
-    ok &= apart.all(axis=1)
+    edge_ok &= apart
+    ok = module_ok & edge_ok.all(axis=1)
     safe = np.where(apart, det, 1.0)
     xy = np.empty((n, 4, 2))
     xy[..., 0] = (c1 * ny - offset * n1y) / safe
@@ -258,7 +267,8 @@ def _fit_lines_t(
     r_in = np.where(valid, r, np.inf)
     k = r.shape[-1]
     srt = np.sort(r_in, axis=-1).reshape(-1)
-    med = srt[_rows(counts.size, k) + (np.maximum(counts - 1, 0) // 2).reshape(-1)]
+    at = _MEDIAN_AT[counts] if k <= PROFILES else np.maximum(counts - 1, 0) // 2
+    med = srt[_rows(counts.size, k) + at.reshape(-1)]
     tol = np.maximum(3.0 * 1.4826 * med.reshape(counts.shape), 0.3)
     w = valid & (r_in <= tol[..., None])
     cnt = counts
