@@ -389,7 +389,10 @@ def estimate_marker_poses(
     out: list[MarkerPose | None] = [None] * N
     if N == 0:
         return out
-    n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
+    if camera.is_pinhole:  # (CameraModel.normalize's pinhole map, without reshapes)
+        n = (c - camera._c) / camera._f
+    else:
+        n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
     obj = _object_points(side_m)
     owner: list[int] = []
     starts_rt: list[np.ndarray] = []  # each pose's rvec, then its tvec, (3, 1) each

@@ -142,10 +142,9 @@ def _refine_once(
     rank = np.where(trans, _RANK_COL, SAMPLES - 1).min(axis=0)
     j = _J_OF_RANK[rank]
     valid = (rank < SAMPLES - 1) & ((light - dark) > MIN_CONTRAST)
-    at = j * p_count + _rows(p_count, 1)  # flat index of sample j of each profile
-    flat = prof.reshape(-1)
-    lo = flat[at]
-    hi = flat[at + p_count]
+    cols = _rows(p_count, 1)
+    lo = prof[j, cols]  # sample j of each profile, and the next
+    hi = prof[j + 1, cols]
     step = hi > lo  # always so at a crossing
     frac = np.where(step, (level - lo) / np.where(step, hi - lo, 1.0), 0.5)
     cross = ((_U[j] + frac * _DU).reshape(n, 4, PROFILES)
@@ -226,15 +225,18 @@ def _rows(count: int, stride: int) -> np.ndarray:
 
 
 def _tls_t(
-    p: np.ndarray, w: np.ndarray, counts: np.ndarray
+    p: np.ndarray, w: np.ndarray, counts: np.ndarray, at_least_1: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Total-least-squares lines of points ``p`` (..., 2, K) (coordinate-major) with 0/1
     weights ``w`` (..., K) of ``counts`` (...,) ones each: unit normals (..., 2) and offsets
     (...,) of ``normal . x = c``. The centre's sums run point after point (as numpy sums a
-    point-major (..., K, 2) array over its points), the moments' pairwise (as it sums a row)."""
+    point-major (..., K, 2) array over its points), the moments' pairwise (as it sums a row).
+    ``at_least_1``: ``np.maximum(counts, 1)`` when the caller has it."""
     wf = w.astype(np.float64)[..., None, :]
+    if at_least_1 is None:
+        at_least_1 = np.maximum(counts, 1)
     # (np.cumsum is add.accumulate; called directly, without cumsum's Python wrappers)
-    centre = np.add.accumulate(p * wf, axis=-1)[..., -1] / np.maximum(counts, 1)[..., None]
+    centre = np.add.accumulate(p * wf, axis=-1)[..., -1] / at_least_1[..., None]
     dd = (p - centre[..., None]) * wf
     mom = np.empty(dd.shape[:-2] + (3, dd.shape[-1]))
     np.multiply(dd, dd, out=mom[..., :2, :])
@@ -261,7 +263,8 @@ def _fit_lines_t(
     """:func:`_fit_lines` of coordinate-major points ``p`` (..., 2, K), ``counts`` =
     ``valid.sum(axis=-1)``."""
     px, py = p[..., 0, :], p[..., 1, :]
-    normal, c = _tls_t(p, valid, counts)
+    at_least_1 = np.maximum(counts, 1)
+    normal, c = _tls_t(p, valid, counts, at_least_1)
     r = np.abs(px * normal[..., 0, None] + py * normal[..., 1, None] - c[..., None]) \
         * px_per_unit
     r_in = np.where(valid, r, np.inf)
@@ -274,10 +277,11 @@ def _fit_lines_t(
     cnt = counts
     if (w != valid).any():  # else the refit is the first fit
         cnt = w.sum(axis=-1)
-        normal, c = _tls_t(p, w, cnt)
+        at_least_1 = np.maximum(cnt, 1)
+        normal, c = _tls_t(p, w, cnt, at_least_1)
         r = np.abs(px * normal[..., 0, None] + py * normal[..., 1, None] - c[..., None]) \
             * px_per_unit
-    rms = np.sqrt((r * r * w).sum(axis=-1) / np.maximum(cnt, 1))
+    rms = np.sqrt((r * r * w).sum(axis=-1) / at_least_1)
     return normal, c, (cnt >= 4) & (rms <= 0.5)
 
 
