@@ -56,8 +56,8 @@ from logs.schemas import (
     SlamNis,
 )
 from slam.ekf import UpdateInnovation
-from slam.evaluation.consistency import DEFAULT_WINDOW_S
-from slam.evaluation.consistency import nis_bounds as _nis_bounds
+from slam.evaluation.nis import DEFAULT_WINDOW_S
+from slam.evaluation.nis import nis_bounds as _nis_bounds
 
 MAP_FRAME = "map"
 ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
@@ -78,7 +78,7 @@ NIS_WINDOW_S = DEFAULT_WINDOW_S
 
 @functools.lru_cache(maxsize=4096)
 def nis_bounds(dof: int, gate: float | None = None) -> tuple[float, float]:
-    """:func:`slam.evaluation.consistency.nis_bounds` of an integer ``dof``, remembered (the
+    """:func:`slam.evaluation.nis.nis_bounds` of an integer ``dof``, remembered (the
     same few values come back at every scan; each costs two gamma quantiles)."""
     lo, hi = _nis_bounds(dof, gate=gate)
     return float(lo), float(hi)
