@@ -24,7 +24,7 @@ import functools
 import math
 import struct
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,6 +60,9 @@ from slam.evaluation.nis import DEFAULT_WINDOW_S
 from slam.evaluation.nis import nis_bounds as _nis_bounds
 
 MAP_FRAME = "map"
+#: what :meth:`SlamRunWriter.write_scan` asks for the map when it is due: ``(landmarks_xy
+#: (N, 2), landmark_covs (N, 2, 2), landmark_ids or None)``
+MapSource = Callable[[], tuple[np.ndarray, np.ndarray, Sequence[int] | None]]
 ESTIMATE_COLOR = Color(r=0.1, g=0.5, b=1.0, a=0.8)
 TRUTH_COLOR = Color(r=0.2, g=0.8, b=0.2, a=0.9)
 #: a detection drawn over its frame: paired with a map landmark, made a new one, discarded,
@@ -400,8 +403,8 @@ class SlamRunWriter:
         *,
         est_pose: np.ndarray,
         pose_cov: np.ndarray,
-        landmarks_xy: np.ndarray,
-        landmark_covs: np.ndarray,
+        landmarks_xy: np.ndarray | None = None,
+        landmark_covs: np.ndarray | None = None,
         true_pose: np.ndarray | None,
         z: np.ndarray,
         noise_cov: np.ndarray,
@@ -413,7 +416,12 @@ class SlamRunWriter:
         fallbacks: Sequence[object],
         landmark_ids: Sequence[int] | None = None,
         final: bool = False,
+        map_of: MapSource | None = None,
     ) -> None:
+        """One decision's messages (module docstring); the map's when it is due. The map is
+        ``landmarks_xy``, ``landmark_covs`` and ``landmark_ids``, or what ``map_of()`` returns
+        (``(xy, covs, ids)``, asked for only when the map is written: a decision whose map is
+        not due pays nothing for it)."""
         rec = self.recorder
         # plain floats (tolist: the values float() gives); the messages are refilled in place
         x, y, th = np.asarray(est_pose, dtype=float).tolist()
@@ -437,6 +445,11 @@ class SlamRunWriter:
         if final or self.map_period_ns <= 0 or self._map_ns is None or (
                 t_ns - self._map_ns >= self.map_period_ns):
             self._map_ns = t_ns
+            if map_of is not None:
+                landmarks_xy, landmark_covs, landmark_ids = map_of()
+            if landmarks_xy is None or landmark_covs is None:
+                raise TypeError("write_scan: the map is due and neither the landmarks nor "
+                                 "map_of were given")
             self.write_map(t_ns, landmarks_xy, landmark_covs, landmark_ids)
         self._write_observations(t_ns, z, noise_cov, true_ids, pairs, new, discarded, joint_nis,
                                  fallbacks)

@@ -352,8 +352,14 @@ class SlamStage:
         runner = self.runner
         assert runner is not None
         ekf = runner.ekf
-        slots = runner.book.confirmed_slots()
-        covs = blocks2(ekf.P, ekf.landmark_rows(slots))  # each landmark's 2 x 2 block
+
+        def map_of() -> tuple[np.ndarray, np.ndarray, list[int]]:
+            # the map now (asked for only when it is written: every map period, not every
+            # decision): each landmark's estimate, 2 x 2 block and id
+            slots = runner.book.confirmed_slots()
+            return (ekf.landmarks[slots], blocks2(ekf.P, ekf.landmark_rows(slots)),
+                    np.asarray(runner.book.ids[slots], dtype=np.int64).tolist())
+
         if d.windowed:
             z, noise, true_ids = self._window_observations(d)
             pairs, new, discarded = list(d.pairs), list(d.new), list(d.discarded)
@@ -366,12 +372,10 @@ class SlamStage:
             pairs = [(at[i], lid) for i, lid in d.pairs]
             new, discarded = [at[i] for i in d.new], [at[i] for i in d.discarded]
         self.writer.write_scan(
-            d.stamp_ns, est_pose=d.pose, pose_cov=d.pose_cov,
-            landmarks_xy=ekf.landmarks[slots], landmark_covs=covs,
+            d.stamp_ns, est_pose=d.pose, pose_cov=d.pose_cov, map_of=map_of,
             true_pose=self._true_pose_at(d.stamp_ns), z=z, noise_cov=noise,
             true_ids=true_ids, pairs=pairs, new=new, discarded=discarded,
             joint_nis=d.joint_nis, fallbacks=d.fallbacks,
-            landmark_ids=np.asarray(runner.book.ids[slots], dtype=np.int64).tolist(),
         )
         self.writer.write_nis(d.stamp_ns, ekf.last_update if d.joint_dof else None,
                               [lid for _, lid in d.pairs])

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from hypothesis import given, settings
@@ -371,3 +372,50 @@ def test_detections_as_wire_bytes_hold_any_values(
     ids = [t for *_, t in rows] if with_ids else None
     got = detection_annotations(t_ns, pixels, outcome, ids).SerializeToString()
     assert got == _detections_built_apart(t_ns, pixels, outcome, ids)
+
+
+def _scans(w: SlamRunWriter, lazy: bool, asked: list[int]) -> None:
+    """40 scans, 100 ms apart, whose map (one landmark per scan so far) is given as arrays or
+    by ``map_of`` (each call recorded in ``asked``)."""
+    for k in range(40):
+        xy = np.array([[1.0 + j, 2.0 * j - k] for j in range(k + 1)])
+        covs = np.eye(2)[None] * (1.0 + np.arange(k + 1.0))[:, None, None]
+        ids = [10 + j for j in range(k + 1)]
+        scan: dict[str, Any] = dict(
+            est_pose=np.array([0.1 * k, 0.01 * k, 0.02 * k]), pose_cov=np.eye(3), true_pose=None,
+            z=np.zeros((0, 2)), noise_cov=np.zeros((0, 2, 2)), true_ids=None, pairs=[], new=[],
+            discarded=[], joint_nis=math.nan, fallbacks=[])
+        if lazy:
+            def map_of(xy: np.ndarray = xy, covs: np.ndarray = covs, ids: list[int] = ids,
+                       k: int = k) -> tuple[np.ndarray, np.ndarray, list[int]]:
+                asked.append(k)
+                return xy, covs, ids
+
+            w.write_scan(T0 + k * 100_000_000, map_of=map_of, **scan)
+        else:
+            w.write_scan(T0 + k * 100_000_000, landmarks_xy=xy, landmark_covs=covs,
+                         landmark_ids=ids, **scan)
+
+
+def test_a_map_given_by_map_of_is_asked_for_only_when_due(tmp_path: Path) -> None:
+    """write_scan's map_of: the same bytes as the arrays given at every scan, called only at
+    the scans whose map is written (every 300 ms of stamps here: 14 of 40)."""
+    outs, asked = [], []
+    for lazy in (False, True):
+        out = tmp_path / f"w{lazy}.mcap"
+        with Recorder(out, mode="offline") as rec:
+            _scans(SlamRunWriter(rec, "lsda", points=True, map_period_ns=300_000_000), lazy,
+                   asked)
+        outs.append([(r.topic, r.log_time_ns, r.data) for r in read_messages([out])])
+    assert outs[0] == outs[1]
+    maps = [t for topic, t, _ in outs[1] if topic == "/slam/map"]
+    assert asked == [(t - T0) // 100_000_000 for t in maps] == list(range(0, 40, 3))
+
+
+def test_a_due_map_without_landmarks_is_a_type_error(tmp_path: Path) -> None:
+    with Recorder(tmp_path / "w.mcap", mode="offline") as rec:
+        w = SlamRunWriter(rec, "lsda")
+        with pytest.raises(TypeError, match="map is due"):
+            w.write_scan(T0, est_pose=np.zeros(3), pose_cov=np.eye(3), true_pose=None,
+                         z=np.zeros((0, 2)), noise_cov=np.zeros((0, 2, 2)), true_ids=None,
+                         pairs=[], new=[], discarded=[], joint_nis=math.nan, fallbacks=[])
