@@ -23,7 +23,7 @@ import math
 from collections.abc import Sequence
 
 #: the search gives up (None) after this many nodes: the caller's general solver takes it
-NODE_BUDGET = 5000
+NODE_BUDGET = 1000
 #: the best total must be below every other by this fraction of ``rows * unpaired_cost``
 MARGIN = 1e-9
 
