@@ -128,11 +128,37 @@ class UpdateInnovation:
         computed once (the runner and the writers both ask), a fresh copy each call."""
         done = self.__dict__.get("_pair_nis")
         if done is None:
-            k = self.nu.shape[0] // 2
-            blocks = self.S.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
-            done = mahalanobis2(self.nu.reshape(k, 2), blocks)
+            done = block_nis(self.nu, self.S)
             self.__dict__["_pair_nis"] = done  # frozen: not a field, not compared
         return done.copy()
+
+
+#: up to this many pairings :func:`block_nis` works in plain floats
+_BLOCK_NIS_FLOATS_MAX = 8
+
+
+def block_nis(nu: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Each pairing's NIS (k,) of a joint innovation ``nu`` (2k,) under its own 2 x 2
+    diagonal block of ``s`` (2k, 2k): :func:`~slam.linalg.mahalanobis2` of the blocks. Up to
+    :data:`_BLOCK_NIS_FLOATS_MAX` pairings of float64 arrays in plain floats: the same IEEE
+    operations in the same order as mahalanobis2's arrays (``x**2`` is numpy's ``x * x``), so
+    the same numbers, without a dozen numpy calls on a scan's few pairings."""
+    k = nu.shape[0] // 2
+    if not (k <= _BLOCK_NIS_FLOATS_MAX and nu.dtype == np.float64 and s.dtype == np.float64
+            and nu.shape == (2 * k,) and s.shape == (2 * k, 2 * k)):
+        blocks = s.reshape(k, 2, k, 2)[np.arange(k), :, np.arange(k), :]
+        return mahalanobis2(nu.reshape(k, 2), blocks)
+    v = nu.tolist()
+    rows = s.tolist()
+    out = []
+    for i in range(k):
+        r0, r1 = rows[2 * i], rows[2 * i + 1]
+        a, b, c, d = r0[2 * i], r0[2 * i + 1], r1[2 * i], r1[2 * i + 1]
+        n0, n1 = v[2 * i], v[2 * i + 1]
+        det = a * d - b * c
+        num = d * (n0 * n0) - (b + c) * n0 * n1 + a * (n1 * n1)
+        out.append(num / det if det > 0.0 else math.inf)
+    return np.array(out, dtype=float)
 
 
 class EkfSlam:
