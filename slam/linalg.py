@@ -145,7 +145,17 @@ def mahalanobis2(nu: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Squared Mahalanobis distances ``nu' C^-1 nu`` of 2-D residuals ``nu`` (..., 2) under
     2 x 2 covariances ``cov`` (..., 2, 2) (broadcast against each other), in closed form:
     ``(c11 n0^2 - (c01 + c10) n0 n1 + c00 n1^2) / det C``; ``inf`` where ``det C <= 0`` (a
-    covariance that is not positive definite is compatible with nothing)."""
+    covariance that is not positive definite is compatible with nothing).
+
+    Up to :data:`_MAHALANOBIS_FLOATS_MAX` distances of float64 arrays of matching shapes (no
+    broadcasting) in plain floats: the same IEEE operations in the same order (``x**2`` is
+    numpy's ``x * x``), so the same numbers, without numpy's per-call cost (half of a replay's
+    calls are of 1 to 9 distances)."""
+    if (type(nu) is np.ndarray and type(cov) is np.ndarray and nu.dtype == np.float64
+            and cov.dtype == np.float64 and nu.shape[-1:] == (2,)
+            and cov.shape == nu.shape + (2,)
+            and nu.size <= 2 * _MAHALANOBIS_FLOATS_MAX):
+        return _mahalanobis2_floats(nu, cov)
     a, b, c, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
     det = a * d - b * c
     n0, n1 = nu[..., 0], nu[..., 1]
@@ -153,6 +163,22 @@ def mahalanobis2(nu: np.ndarray, cov: np.ndarray) -> np.ndarray:
     out = np.full(num.shape, np.inf)
     np.divide(num, det, out=out, where=det > 0.0)  # divides only where positive definite
     return out
+
+
+#: up to this many distances :func:`mahalanobis2` works in plain floats
+_MAHALANOBIS_FLOATS_MAX = 12
+
+
+def _mahalanobis2_floats(nu: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """:func:`mahalanobis2` of float64 ``nu`` (..., 2) and ``cov`` (..., 2, 2) of the same
+    leading shape, one distance at a time in plain floats (the same numbers as its arrays)."""
+    out = []
+    for (n0, n1), (a, b, c, d) in zip(nu.reshape(-1, 2).tolist(),
+                                      cov.reshape(-1, 4).tolist()):
+        det = a * d - b * c
+        num = d * (n0 * n0) - (b + c) * n0 * n1 + a * (n1 * n1)
+        out.append(num / det if det > 0.0 else math.inf)
+    return np.array(out, dtype=float).reshape(nu.shape[:-1])
 
 
 def marginal_innovation_covariances(
