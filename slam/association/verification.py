@@ -15,8 +15,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
-from slam.association.assignment import unique_min_pairing
 from slam.association.lsda_frame import Pair, ScanCache, ScanFrame
 from slam.association.prediction import (
     Prediction,
@@ -126,32 +126,7 @@ def conditioned_costs(
 def reassign(frame: ScanFrame, cost: np.ndarray) -> list[Pair]:
     """Step 5: one-to-one assignment minimising the corrected-frame costs, each pair gated at
     ``frame.gate`` in the corrected frame and individually compatible at the estimate; an
-    observation may stay unpaired at the cost of the gate. Solved by
-    :func:`~slam.association.assignment.unique_min_pairing` (no scipy.optimize import);
-    a near tie or a large problem by :func:`reassign_lsa`, whose result it is in every
-    other case."""
-    m, n = cost.shape
-    if m == 0 or n == 0:
-        return []
-    allowed = (cost < frame.gate) & frame.compatible
-    r_idx, c_idx = np.nonzero(allowed)
-    if r_idx.size == 0:
-        return []
-    options: dict[int, list[tuple[float, int]]] = {}
-    for r, c, v in zip(r_idx.tolist(), c_idx.tolist(), cost[r_idx, c_idx].tolist()):
-        options.setdefault(r, []).append((v, c))
-    rows = list(options)  # ascending: np.nonzero is row-major
-    choice = unique_min_pairing([options[r] for r in rows], float(frame.gate))
-    if choice is None:
-        return reassign_lsa(frame, cost)
-    return [(r, c) for r, c in zip(rows, choice) if c >= 0]  # rows ascending: sorted
-
-
-def reassign_lsa(frame: ScanFrame, cost: np.ndarray) -> list[Pair]:
-    """:func:`reassign` by ``scipy.optimize.linear_sum_assignment`` of the padded matrix
-    (each row's own unpaired column at the gate), imported when first needed."""
-    from scipy.optimize import linear_sum_assignment
-
+    observation may stay unpaired at the cost of the gate."""
     m, n = cost.shape
     if m == 0 or n == 0:
         return []

@@ -20,13 +20,12 @@ def _loaded_after(imports: str) -> set[str]:
     return set(out.stdout.split())
 
 
-def test_the_replay_modules_load_no_evaluation_runner_simulator_or_optimizer() -> None:
+def test_the_replay_modules_load_no_evaluation_runner_or_simulator() -> None:
     loaded = _loaded_after("import hil.pipeline.slam_stage, slam.evaluation.scoring, "
                            "slam.association.lsda")
     assert "slam.evaluation.scoring" in loaded and "slam.evaluation.nis" in loaded
     for name in ("slam.evaluation.runner", "slam.evaluation.consistency",
-                 "slam.evaluation.summary", "slam.evaluation.experiment", "slam.sim.simulate",
-                 "scipy.optimize"):
+                 "slam.evaluation.summary", "slam.evaluation.experiment", "slam.sim.simulate"):
         assert name not in loaded, name
 
 
