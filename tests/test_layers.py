@@ -16,7 +16,7 @@ ALLOWED: dict[str, set[str]] = {
     "hil_base": set(),  # the bottom layer: standard library only
     "slam": {"hil_base", "numpy", "scipy", "filterpy"},
     "perception": {"hil_base", "numpy", "cv2", "slam"},
-    "drivers": {"hil_base", "can", "serial", "cantools", "cv2", "numpy"},
+    "drivers": {"hil_base", "can", "serial", "cantools", "cv2", "numpy", "simplejpeg"},
     "logs": {"hil_base", "mcap", "mcap_protobuf", "foxglove_schemas_protobuf", "google",
              "zstandard"},
     "hil_mocks": {"hil_base", "drivers", "logs", "can", "serial", "numpy", "cantools", "cv2",

@@ -107,10 +107,9 @@ class Frame:
         """The pixels (decoded from :attr:`data` on first use)."""
         if self._image is None:
             assert self.data is not None
-            import cv2
+            from drivers.camera.jpeg import decode_unchanged
 
-            buf = np.frombuffer(self.data, dtype=np.uint8)
-            image = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+            image = decode_unchanged(self.data)  # cv2.imdecode's pixels (IMREAD_UNCHANGED)
             if image is None:
                 if self._on_decode_error is not None:
                     self._on_decode_error()
