@@ -3,6 +3,7 @@ loop (``FieldReplay.messages()`` with each frame's perception left out), CPU s p
 
     .venv/bin/python benchmarks/bench_stages_io.py --log FIELD.mcap --repeat 5
     .venv/bin/python benchmarks/bench_stages_io.py --log FIELD.mcap --base ../other --repeat 5
+    .venv/bin/python benchmarks/bench_stages_io.py --log FIELD.mcap --jpeg --repeat 5
 
 Each run is a fresh process (imports outside the figure). Stages: odometry (CAN replay, the
 encoder driver, odometry), ptz (the PTZ driver on the replayed conversation), camera_read (the
@@ -11,6 +12,11 @@ total minus the three. ``digest``: a hash of every message yielded (topic, times
 repr) and the fault report, so two checkouts can be seen to give the same messages. With
 ``--base`` the other checkout (its own ``.venv``) and this one run in turn, best CPU of each
 side (the host's speed drifts: compare only in turn).
+
+``--jpeg``: the colour decode of every frame of the log (``Frame.image``), OpenCV's
+``cv2.imdecode(IMREAD_UNCHANGED)`` and :func:`drivers.camera.jpeg.decode_unchanged` in turn in
+this process, CPU ms a frame (best of N); how many frames took the fast path, and whether
+every array equals OpenCV's.
 """
 
 from __future__ import annotations
@@ -56,6 +62,38 @@ def child(path: str) -> None:
                       "digest": h.hexdigest()[:16]}))
 
 
+def jpeg(path: Path, repeat: int) -> None:
+    """``--jpeg`` (module docstring)."""
+    import cv2
+    import numpy as np
+
+    from drivers.camera.jpeg import decode_fast, decode_unchanged
+    from logs import RawFallback, read_messages
+
+    cv2.setNumThreads(1)
+    fallback = RawFallback()
+    frames = [bytes(m.data) for r in read_messages([path], topics=["/camera/image"])
+              if not isinstance(m := r.decode(fallback=fallback), bytes)]
+
+    def opencv(b: bytes) -> np.ndarray | None:
+        return cv2.imdecode(np.frombuffer(b, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+
+    best = {"opencv": float("inf"), "decode_unchanged": float("inf")}
+    for _ in range(repeat):
+        for name, fn in (("opencv", opencv), ("decode_unchanged", decode_unchanged)):
+            c0 = time.process_time()
+            for b in frames:
+                fn(b)
+            best[name] = min(best[name], (time.process_time() - c0) / len(frames) * 1e3)
+    fast = sum(decode_fast(b) is not None for b in frames)
+    equal = all((a is None and c is None) or (a is not None and c is not None and a.shape
+                == c.shape and bool(np.array_equal(a, c)))
+                for a, c in ((opencv(b), decode_unchanged(b)) for b in frames))
+    print(f"{len(frames)} frames, best of {repeat}: OpenCV {best['opencv']:.3f} ms a frame, "
+          f"decode_unchanged {best['decode_unchanged']:.3f} ms ({fast} by the fast path); "
+          f"arrays {'all equal' if equal else 'DIFFER'}")
+
+
 def run_child(path: Path, checkout: Path | None) -> dict:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     cmd = [sys.executable, __file__]
@@ -74,7 +112,12 @@ def main() -> None:
     p = parser(__doc__, repeat=5)
     p.add_argument("--log", type=Path, required=True, help="a raw field log (hil simulate)")
     p.add_argument("--base", type=Path, help="another checkout with its .venv: run in turn")
+    p.add_argument("--jpeg", action="store_true",
+                   help="the frames' colour decode: OpenCV against decode_unchanged")
     args = p.parse_args()
+    if args.jpeg:
+        jpeg(args.log, args.repeat)
+        return
     sides = {"base": args.base, "this": None} if args.base else {"this": None}
     runs: dict[str, list[dict]] = {name: [] for name in sides}
     for k in range(args.repeat):
