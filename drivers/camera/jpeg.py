@@ -33,7 +33,7 @@ import numpy as np
 
 try:  # optional: OpenCV decodes everything without it
     import simplejpeg as _simplejpeg
-except ImportError:  # pragma: no cover - exercised by monkeypatching in the tests
+except ImportError:  # (tests/drivers/test_camera_jpeg.py imports it so)
     _simplejpeg = None
 
 #: libjpeg's chroma subsamplings (``simplejpeg.decode_jpeg_header``'s names) decoded by

@@ -5,7 +5,9 @@ other colour spaces) to OpenCV."""
 from __future__ import annotations
 
 import functools
+import importlib
 import struct
+import sys
 from pathlib import Path
 
 import cv2
@@ -238,6 +240,21 @@ def test_without_simplejpeg_opencv_decodes_everything(monkeypatch: pytest.Monkey
     for b in golden_frames()[:5]:
         assert jpeg.decode_fast(b) is None
         assert same(jpeg.decode_unchanged(b), opencv(b))
+
+
+def test_a_missing_simplejpeg_leaves_every_frame_to_opencv(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "simplejpeg", None)  # import raises ImportError
+    fresh = importlib.reload(jpeg)
+    try:
+        assert fresh._simplejpeg is None and fresh._FAST is None
+        for b in golden_frames()[:3]:
+            assert fresh.decode_fast(b) is None
+            assert same(fresh.decode_unchanged(b), opencv(b))
+    finally:
+        monkeypatch.undo()
+        importlib.reload(jpeg)
+    assert jpeg._FAST is not None
 
 
 def test_opencv_size_limits_in_the_environment_turn_the_fast_path_off(
