@@ -2,8 +2,9 @@
 them, faster for the JPEGs where another decoder is known to give the same array.
 
 :func:`decode_unchanged` is what :attr:`drivers.camera.source.Frame.image` calls. With the
-optional ``simplejpeg`` package (libjpeg-turbo 3, as OpenCV's own JPEG decoder), a JPEG is
-decoded by it when every one of these holds, else by OpenCV:
+``simplejpeg`` package (a dependency, wheels bundling libjpeg-turbo 3, as OpenCV's own JPEG
+decoder; without it OpenCV decodes everything), a JPEG is decoded by it when every one of
+these holds, else by OpenCV:
 
 - the bytes open with the JPEG markers ``FF D8 FF`` and their first frame header is a Huffman
   one (baseline, extended sequential or progressive: ``SOF0``-``SOF2``) of 8-bit samples (no
@@ -13,6 +14,8 @@ decoded by it when every one of these holds, else by OpenCV:
   no RGB, CMYK or YCCK JPEG);
 - the image has at most :data:`FAST_MAX_PIXELS` pixels and none of OpenCV's image size limits
   is set in the environment (``OPENCV_IO_MAX_IMAGE_*``: OpenCV refuses larger images);
+- OpenCV's own JPEG codec is libjpeg-turbo 2 or later (:func:`turbo_build`: the
+  opencv-python wheels build it in), whose decode simplejpeg's libjpeg-turbo repeats;
 - libjpeg reports nothing while decoding (``strict``: a warning, such as corrupt data,
   extraneous bytes or a premature end, is an error there): a frame libjpeg finds damaged is
   decoded by OpenCV, which then decodes it partly or not at all, as it always did.
@@ -27,6 +30,7 @@ takes 0.70 instead of 0.82 ms a frame (docs/drivers.md, "Camera").
 from __future__ import annotations
 
 import os
+import re
 from typing import Any
 
 import numpy as np
@@ -53,8 +57,34 @@ def _limits_set() -> bool:
     return any(name in os.environ for name in _OPENCV_LIMITS)
 
 
-#: the fast decoder, None without simplejpeg or with OpenCV's size limits changed
-_FAST: Any = None if _limits_set() else _simplejpeg
+_JPEG_LINE = re.compile(r"^\s*JPEG:\s*(.*)$", re.MULTILINE)
+_TURBO_VERSION = re.compile(r"libjpeg-turbo.*?\(ver (\d+)\.")
+
+
+def turbo_build(build_information: str) -> bool:
+    """Whether OpenCV's build information names libjpeg-turbo 2 or later as its JPEG codec
+    (``JPEG: build-libjpeg-turbo (ver 3.1.2-70)``, as the opencv-python wheels have it).
+    Another codec (IJG libjpeg, a system library whose version does not say) may decode
+    otherwise: OpenCV then decodes every frame."""
+    line = _JPEG_LINE.search(build_information)
+    if line is None:
+        return False
+    version = _TURBO_VERSION.search(line.group(1))
+    return version is not None and int(version.group(1)) >= 2
+
+
+def _fast_decoder() -> Any:
+    """simplejpeg when the module docstring's conditions on the installation hold, else None."""
+    if _simplejpeg is None or _limits_set():
+        return None
+    import cv2
+
+    return _simplejpeg if turbo_build(cv2.getBuildInformation()) else None
+
+
+#: the fast decoder, None without simplejpeg, with OpenCV's size limits changed or with an
+#: OpenCV whose JPEG codec is not libjpeg-turbo
+_FAST: Any = _fast_decoder()
 
 
 def huffman_8bit(data: bytes) -> bool:

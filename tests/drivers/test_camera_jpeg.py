@@ -257,6 +257,30 @@ def test_a_missing_simplejpeg_leaves_every_frame_to_opencv(
     assert jpeg._FAST is not None
 
 
+def test_the_fast_path_needs_opencv_on_libjpeg_turbo(monkeypatch: pytest.MonkeyPatch) -> None:
+    def info(jpeg_line: str) -> str:
+        return f"General\n  Media I/O:\n    ZLib: build\n    JPEG: {jpeg_line}\n    PNG: build\n"
+
+    assert jpeg.turbo_build(info("build-libjpeg-turbo (ver 3.1.2-70)"))
+    assert jpeg.turbo_build(info("libjpeg-turbo (ver 2.1.5-62)"))
+    assert not jpeg.turbo_build(info("build-libjpeg-turbo (ver 1.5.3-62)"))
+    assert not jpeg.turbo_build(info("/usr/lib/x86_64-linux-gnu/libjpeg.so (ver 80)"))
+    assert not jpeg.turbo_build(info("build (ver 90)"))  # IJG libjpeg 9
+    assert not jpeg.turbo_build(info("NO"))
+    assert not jpeg.turbo_build("General\n  Media I/O:\n    PNG: build\n")
+    assert jpeg.turbo_build(cv2.getBuildInformation())  # this installation's wheel
+    monkeypatch.setattr(cv2, "getBuildInformation", lambda: info("build (ver 90)"))
+    fresh = importlib.reload(jpeg)
+    try:
+        assert fresh._FAST is None
+        b = golden_frames()[0]
+        assert fresh.decode_fast(b) is None and same(fresh.decode_unchanged(b), opencv(b))
+    finally:
+        monkeypatch.undo()
+        importlib.reload(jpeg)
+    assert jpeg._FAST is not None
+
+
 def test_opencv_size_limits_in_the_environment_turn_the_fast_path_off(
         monkeypatch: pytest.MonkeyPatch) -> None:
     for name in jpeg._OPENCV_LIMITS:
@@ -264,6 +288,15 @@ def test_opencv_size_limits_in_the_environment_turn_the_fast_path_off(
     assert not jpeg._limits_set()
     monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", "100")
     assert jpeg._limits_set()
+    fresh = importlib.reload(jpeg)
+    try:
+        assert fresh._FAST is None
+        b = golden_frames()[0]  # 320 x 240: more than OpenCV now allows
+        assert fresh.decode_fast(b) is None and same(fresh.decode_unchanged(b), opencv(b))
+    finally:
+        monkeypatch.undo()
+        importlib.reload(jpeg)
+    assert jpeg._FAST is not None
 
 
 def test_frame_image_decodes_with_it_and_counts_a_bad_frame_once() -> None:
