@@ -79,8 +79,10 @@ def test_blocking_move_query_timed_drive_and_stop_on_shutdown(head: Any, protoco
     _until(lambda: not sim.head.pan.moving)  # Pelco-D: the stop is done once written
     moved_deg = math.degrees(driver.query().pan_rad - p.pan_rad)
     speed = math.degrees(profile.pan.speed_rad_s(profile.pan.speed_code(20 * DEG)))
-    # at least the 0.3 s asked (minus a unit); at most 0.3 s plus scheduling slack
-    assert speed * 0.3 - profile.pan.degrees_per_unit <= moved_deg <= speed * 0.6
+    # the 0.3 s asked, on the simulator's side of the line: its thread may take the drive
+    # command later than the stop (up to the 50 ms allowed here on a loaded host; 6.15 deg
+    # against 6.17 was seen once at load 5), less a unit; at most 0.3 s plus slack
+    assert speed * (0.3 - 0.05) - profile.pan.degrees_per_unit <= moved_deg <= speed * 0.6
     # where did it point: the history answers between its samples
     latest = driver.latest
     assert latest is not None
