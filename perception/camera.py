@@ -200,7 +200,7 @@ class CameraModel:
             return np.asarray(px, dtype=np.float64).reshape(-1, 2)
         k = self._coeffs
         if k is None:
-            return xy * self._f + self._c
+            return self.pinhole_project(xy)
         x, y = xy[:, 0], xy[:, 1]
         r2 = x * x + y * y
         r4 = r2 * r2
@@ -213,13 +213,33 @@ class CameraModel:
         out[:, 1] = y * cdist * icdist2 + k[2] * (r2 + 2 * y * y) + k[3] * a1
         return out * self._f + self._c
 
+    def pinhole_normalize(self, pixels: np.ndarray, *, coord_axis: int = -1) -> np.ndarray:
+        """:meth:`normalize`'s map of a pinhole, ``(px - c) / f``, on points of any shape whose
+        axis ``coord_axis`` (-1, or -2 for coordinate-major arrays) holds (x, y); the shape is
+        kept. Only meaningful when :attr:`is_pinhole`."""
+        c, f = self._affine(coord_axis)
+        return (pixels - c) / f
+
+    def pinhole_project(self, xy_n: np.ndarray, *, coord_axis: int = -1) -> np.ndarray:
+        """:meth:`project_normalized`'s map of a pinhole, ``xy f + c``, on points of any shape
+        (as :meth:`pinhole_normalize`)."""
+        c, f = self._affine(coord_axis)
+        return xy_n * f + c
+
+    def _affine(self, coord_axis: int) -> tuple[np.ndarray, np.ndarray]:
+        if coord_axis == -1:
+            return self._c, self._f
+        if coord_axis == -2:
+            return self._c[:, None], self._f[:, None]
+        raise ValueError(f"coord_axis must be -1 or -2, got {coord_axis}")
+
     def normalize(self, pixels: np.ndarray) -> np.ndarray:
         """(N, 2) distorted pixels -> (N, 2) undistorted normalised coordinates (x/z, y/z)."""
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
         if px.shape[0] == 0:
             return np.zeros((0, 2))
         if self.is_pinhole:
-            return (px.reshape(-1, 2) - self._c) / self._f  # no iteration
+            return self.pinhole_normalize(px.reshape(-1, 2))  # no iteration
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_MAX_ITERATIONS,
                 UNDISTORT_EPS)
         if self.is_fisheye:

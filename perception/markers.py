@@ -390,7 +390,7 @@ def estimate_marker_poses(
     if N == 0:
         return out
     if camera.is_pinhole:  # (CameraModel.normalize's pinhole map, without reshapes)
-        n = (c - camera._c) / camera._f
+        n = camera.pinhole_normalize(c)
     else:
         n = camera.normalize(c.reshape(-1, 2)).reshape(N, 4, 2)
     obj = _object_points(side_m)
@@ -438,17 +438,12 @@ def estimate_marker_poses(
                     usable[i] = False
         W = Abt @ S_inv @ Ab
     own = np.array(owner)
-    n_flat = n.reshape(N, 8)
-    if usable is None:
-        targets, weights = n_flat[own], W[own]
-    else:
+    if usable is not None:  # the poses of markers whose structure is singular are left out
         keep = usable[own]
-        own = own[keep]
+        own, starts = own[keep], starts[keep]
         if own.size == 0:
             return out
-        starts = starts[keep]
-        targets, weights = n_flat[own], W[own]
-    poses, info, cost, proj, ok = _gauss_newton(obj, targets, weights, starts)
+    poses, info, cost, proj, ok = _gauss_newton(obj, n.reshape(N, 8)[own], W[own], starts)
     ok &= poses[:, 5] > 0
     # per marker its fits, the better (lower cost) first
     fits: list[list[int]] = [[] for _ in range(N)]
@@ -474,7 +469,7 @@ def estimate_marker_poses(
             cov[good] = 0.5 * (inv + np.swapaxes(inv, 1, 2))
     who = own[best]
     if camera.is_pinhole:  # (CameraModel.project_normalized's pinhole map, without reshapes)
-        reproj = proj[best] * camera._f + camera._c - c[who]
+        reproj = camera.pinhole_project(proj[best]) - c[who]
     else:
         reproj = camera.project_normalized(proj[best].reshape(-1, 2)).reshape(-1, 4, 2) - c[who]
     rms = np.sqrt((reproj * reproj).sum(axis=2).sum(axis=1) * 0.25)  # RMS of the 4

@@ -153,8 +153,7 @@ def _refine_once(
     counts = valid.sum(axis=2)  # (N, 4) (>= 4 for a fit: _fit_lines_t's ok says so too)
     edge_px = base + cross[:, :, None, :] * out[..., None]  # (N, 4, 2, K)
     if camera.is_pinhole:  # affine: every point at once (the fit weighs the unused by 0)
-        # CameraModel.normalize's pinhole branch, the same operations on every point
-        norm_pts = (edge_px - camera._c[:, None]) / camera._f[:, None]
+        norm_pts = camera.pinhole_normalize(edge_px, coord_axis=-2)
         # every marker's edges are fitted: each edge's fit is its own (the same numbers as
         # with a failed marker's edges left out), a failed marker's are not used
         use = valid
@@ -210,9 +209,9 @@ def _refine_once(
 
 def _project_corners(camera: CameraModel, xy: np.ndarray) -> np.ndarray:
     """(M, 4, 2) normalised corners -> pixels (:meth:`CameraModel.project_normalized`; a
-    pinhole's affine map applied in place of its reshapes, the same operations)."""
+    pinhole's affine map without its reshapes)."""
     if camera.is_pinhole:
-        return xy * camera._f + camera._c
+        return camera.pinhole_project(xy)
     return camera.project_normalized(xy.reshape(-1, 2)).reshape(-1, 4, 2)
 
 

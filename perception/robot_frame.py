@@ -143,11 +143,13 @@ def to_robot_frame(
     # steps below are the per-detection ones (tests/perception's reference) on stacks: numpy's
     # matmul multiplies each matrix of a stack as it multiplies a lone one (the same routine
     # with the same strides), the elementwise steps are the same operations
-    kept = [d for d in detections
-            if all(map(math.isfinite, np.asarray(d.point_cam_m, dtype=np.float64).tolist()))]
-    if not kept:
+    finite = [(d, q) for d in detections
+              if all(map(math.isfinite, (q := np.asarray(d.point_cam_m, dtype=np.float64))
+                         .tolist()))]
+    if not finite:
         return []
-    pc = np.array([np.asarray(d.point_cam_m, dtype=np.float64) for d in kept])[:, :, None]
+    kept = [d for d, _ in finite]
+    pc = np.array([q for _, q in finite])[:, :, None]
     p_head = R @ pc  # (n, 3, 1) relative to the mount point
     p = t + p_head[:, :, 0]
     xs: list[float] = []

@@ -40,6 +40,7 @@ from slam.linalg import (
     block_diag2,
     blocks2,
     mahalanobis2,
+    mahalanobis2_float,
     pair_indices,
     stacked_jacobian,
     submatrix,
@@ -153,11 +154,8 @@ def block_nis(nu: np.ndarray, s: np.ndarray) -> np.ndarray:
     out = []
     for i in range(k):
         r0, r1 = rows[2 * i], rows[2 * i + 1]
-        a, b, c, d = r0[2 * i], r0[2 * i + 1], r1[2 * i], r1[2 * i + 1]
-        n0, n1 = v[2 * i], v[2 * i + 1]
-        det = a * d - b * c
-        num = d * (n0 * n0) - (b + c) * n0 * n1 + a * (n1 * n1)
-        out.append(num / det if det > 0.0 else math.inf)
+        out.append(mahalanobis2_float(v[2 * i], v[2 * i + 1],
+                                      r0[2 * i], r0[2 * i + 1], r1[2 * i], r1[2 * i + 1]))
     return np.array(out, dtype=float)
 
 

@@ -172,13 +172,18 @@ _MAHALANOBIS_FLOATS_MAX = 12
 def _mahalanobis2_floats(nu: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """:func:`mahalanobis2` of float64 ``nu`` (..., 2) and ``cov`` (..., 2, 2) of the same
     leading shape, one distance at a time in plain floats (the same numbers as its arrays)."""
-    out = []
-    for (n0, n1), (a, b, c, d) in zip(nu.reshape(-1, 2).tolist(),
-                                      cov.reshape(-1, 4).tolist()):
-        det = a * d - b * c
-        num = d * (n0 * n0) - (b + c) * n0 * n1 + a * (n1 * n1)
-        out.append(num / det if det > 0.0 else math.inf)
+    out = [mahalanobis2_float(n0, n1, a, b, c, d)
+           for (n0, n1), (a, b, c, d) in zip(nu.reshape(-1, 2).tolist(),
+                                             cov.reshape(-1, 4).tolist())]
     return np.array(out, dtype=float).reshape(nu.shape[:-1])
+
+
+def mahalanobis2_float(n0: float, n1: float, a: float, b: float, c: float, d: float) -> float:
+    """One distance of :func:`mahalanobis2` in plain floats: residual (n0, n1), covariance
+    [[a, b], [c, d]]; the same IEEE operations in the same order as its arrays."""
+    det = a * d - b * c
+    num = d * (n0 * n0) - (b + c) * n0 * n1 + a * (n1 * n1)
+    return num / det if det > 0.0 else math.inf
 
 
 def marginal_innovation_covariances(

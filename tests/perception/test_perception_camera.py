@@ -380,3 +380,21 @@ def test_bad_fields(kw: dict, key: str) -> None:
 def test_arrays_are_read_only(tutorial: CameraModel) -> None:
     with pytest.raises(ValueError):
         tutorial.K[0, 0] = 1.0
+
+
+def test_pinhole_maps_equal_normalize_and_project_in_either_layout() -> None:
+    """``pinhole_normalize`` / ``pinhole_project`` give ``normalize`` / ``project_normalized``'s
+    bytes, point-major (..., 2) and coordinate-major (..., 2, K); another axis is refused."""
+    cam = CameraModel(np.array([[300.0, 0.0, 159.5], [0.0, 302.0, 119.5], [0.0, 0.0, 1.0]]),
+                      [], 320, 240)
+    px = np.random.default_rng(3).uniform(-50, 400, (5, 4, 2))
+    want = cam.normalize(px.reshape(-1, 2)).reshape(5, 4, 2)
+    assert cam.pinhole_normalize(px).tobytes() == want.tobytes()
+    cm = np.ascontiguousarray(px.swapaxes(-1, -2))  # (5, 2, 4)
+    got = cam.pinhole_normalize(cm, coord_axis=-2).swapaxes(-1, -2)
+    assert np.ascontiguousarray(got).tobytes() == want.tobytes()
+    back = cam.project_normalized(want.reshape(-1, 2)).reshape(5, 4, 2)
+    assert cam.pinhole_project(want).tobytes() == back.tobytes()
+    assert np.allclose(back, px, atol=1e-9)
+    with pytest.raises(ValueError, match="coord_axis"):
+        cam.pinhole_project(want, coord_axis=0)
